@@ -1,0 +1,1 @@
+"""beamctl benchmarks: latency and synthesis benchmarks (``beamctl bench``)."""

@@ -1,0 +1,1 @@
+"""beamctl.hil: plant emulator, HIL experiments, the rig daemon and the ``beamctl`` command."""

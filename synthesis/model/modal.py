@@ -1,0 +1,113 @@
+"""Reduced modal model of the beam-column (paper section 3.2, eq. 10-21).
+
+The FE model is projected on its first bending mode of each plane computed at the
+constant axial load F_x,m (eq. 10, 11). Each mode shape is normalised to unit lateral
+displacement at the sensor position x_s, so the modal coordinate q (mm) is the mid-span
+deflection (our reading of the paper, consistent with Table 2 and Fig. 8 reporting q in mm).
+
+The static correction of eq. 15/16 is printed as ``C_y0 [K_e^-1 - Phi K_e,m Phi^T] B``;
+dimensionally it must be ``C_y0 [K_e^-1 - Phi K_e,m^-1 Phi^T] B``: the residual flexibility
+of the truncated modes. That is what is implemented. Eq. 17 calls the disturbance
+feedthrough D_d,b and eq. 16 D_d,m: the same matrix (here ``D_d_b``).
+
+The two planes are identical and decoupled, so everything is computed for one plane
+(scalars per mode) and :meth:`ModalModel.state_space` assembles the requested channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from synthesis.model.fe import PlaneFE, build_plane_fe
+from synthesis.params import ModelParams
+
+__all__ = ["ModalModel", "build_modal_model", "fe_mode"]
+
+
+def fe_mode(fe: PlaneFE, F_x: float, index: int = 0) -> tuple[float, NDArray[np.float64]]:
+    """Eigenfrequency (rad/s) and mode shape of eq. 10 at load F_x (N), unit displacement at x_s.
+
+    Raises
+    ------
+    ValueError
+        If the mode has no displacement at x_s (an even mode) or F_x is at or above the
+        FE critical load (the eigenvalue is not positive).
+    """
+    w2, V = scipy.linalg.eigh(fe.K_e - F_x * fe.K_g, fe.M, subset_by_index=[index, index])
+    phi = V[:, 0]
+    at_sensor = phi[fe.dof_v(fe.sensor_node)]
+    if abs(at_sensor) < 1e-9 * np.abs(phi).max():
+        raise ValueError(f"mode {index} at F_x = {F_x} N has no lateral displacement at x_s "
+                         "(antisymmetric mode): it cannot be normalised to the sensor")
+    if w2[0] <= 0.0:
+        raise ValueError(f"F_x = {F_x} N is at or above the FE critical load: mode {index} is not oscillatory")
+    return float(np.sqrt(w2[0])), phi / at_sensor
+
+
+@dataclass(frozen=True)
+class ModalModel:
+    """One-mode-per-plane modal model (eq. 12-21), scalars for one plane.
+
+    Units: q in mm, M_m in t, K_e_m in N/mm, K_g_m in 1/mm (per N of load), D_zeta_m in
+    N s/mm, B_u_m in N/V, B_d_m in 1/mm (per N mm of moment), C_y_m in strain/mm,
+    D_u_b in strain/V, D_d_b in strain/(N mm).
+    """
+
+    F_x_m: float
+    phi: NDArray[np.float64]
+    M_m: float
+    D_zeta_m: float
+    K_e_m: float
+    K_g_m: float
+    B_u_m: float
+    B_d_m: float
+    C_y_m: float
+    D_u_b: float
+    D_d_b: float
+
+    @property
+    def critical_load(self) -> float:
+        """F_x,cr of eq. 31: ``det(K_e,m - F_x K_g,m) = 0`` (N)."""
+        return self.K_e_m / self.K_g_m
+
+    def first_resonance_hz(self, F_x: float | NDArray) -> NDArray[np.float64]:
+        """omega_1(F_x) / 2 pi of eq. 30 in Hz (NaN at and above the critical load)."""
+        k = self.K_e_m - np.asarray(F_x, dtype=float) * self.K_g_m
+        with np.errstate(invalid="ignore"):
+            return np.where(k > 0, np.sqrt(np.abs(k) / self.M_m) / (2 * np.pi), np.nan)
+
+    def state_space_affine(self) -> dict[str, NDArray[np.float64]]:
+        """Eq. 19/20 for one plane: ``A_b(F_x) = A_b_e + F_x A_b_g``, states ``[q, q']``.
+
+        Returns a dict with ``A_b_e, A_b_g, B_u_b, B_d_b, C_y_b, D_u_b, D_d_b`` (2x2, 2x1, 1x2, 1x1).
+        """
+        A_e = np.array([[0.0, 1.0], [-self.K_e_m / self.M_m, -self.D_zeta_m / self.M_m]])
+        A_g = np.array([[0.0, 0.0], [self.K_g_m / self.M_m, 0.0]])
+        return dict(A_b_e=A_e, A_b_g=A_g,
+                    B_u_b=np.array([[0.0], [self.B_u_m / self.M_m]]),
+                    B_d_b=np.array([[0.0], [self.B_d_m / self.M_m]]),
+                    C_y_b=np.array([[self.C_y_m, 0.0]]),
+                    D_u_b=np.array([[self.D_u_b]]), D_d_b=np.array([[self.D_d_b]]))
+
+
+def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
+    """Project the FE model on its first mode at F_x,m with static correction (eq. 10-18)."""
+    fe = build_plane_fe(p) if fe is None else fe
+    _, phi = fe_mode(fe, p.F_x_m)
+    M_m = float(phi @ fe.M @ phi)
+    K_e_m = float(phi @ fe.K_e @ phi)
+    K_g_m = float(phi @ fe.K_g @ phi)
+    D_m = float(phi @ fe.D_zeta @ phi)
+    B_u_m = float(phi @ fe.B_u0[:, 0])
+    B_d_m = float(phi @ fe.B_d0[:, 0])
+    C_y_m = float(fe.C_y0[0] @ phi)
+    # Residual flexibility of the truncated modes (eq. 15/16 with the misprint corrected).
+    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), np.hstack([fe.B_u0, fe.B_d0]))
+    G -= np.outer(phi, phi @ np.hstack([fe.B_u0, fe.B_d0])) / K_e_m
+    D_u_b, D_d_b = (fe.C_y0 @ G)[0]
+    return ModalModel(F_x_m=p.F_x_m, phi=phi, M_m=M_m, D_zeta_m=D_m, K_e_m=K_e_m, K_g_m=K_g_m,
+                      B_u_m=B_u_m, B_d_m=B_d_m, C_y_m=C_y_m, D_u_b=float(D_u_b), D_d_b=float(D_d_b))

@@ -1,0 +1,285 @@
+"""Declared, validated parameters of the beam-column system (paper defaults).
+
+One place declares every parameter once: its ASCII key (the paper's symbol), unit,
+default (the paper's value, see ``shared/reference/paper-notes.md``), accepted range
+and meaning. :class:`ModelParams` holds the mechanical and electrical parameters,
+:class:`WeightParams` the H-infinity weights of section 4.2 (TOML table ``[weights]``).
+
+Units are the consistent set mm, N, s with mass in tonnes (1 t = 1 N s^2/mm), with two
+exceptions that follow the paper and are converted in exactly one place
+(:meth:`ModelParams.rho_b_t_per_mm3` and friends): densities ``rho_b``, ``rho_ext`` are
+given in g/mm^3 and the sensor mass ``m_s`` in g.
+
+Example TOML file (every key optional, unknown keys are an error)::
+
+    l_b = 400.0          # mm
+    rho_b = 2.85e-3      # g/mm^3
+    n_elements = 32
+    [weights]
+    W_d = 2.2            # N mm
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = [
+    "ParameterError",
+    "ModelParams",
+    "WeightParams",
+    "DesignParams",
+    "load_params",
+    "G_PER_T",
+]
+
+#: grams per tonne: the one conversion from the paper's g and g/mm^3 to the model's t.
+G_PER_T = 1.0e6
+
+
+class ParameterError(ValueError):
+    """A parameter is unknown, of the wrong type, non-finite or out of its accepted range."""
+
+
+def _p(default: float | int, unit: str, lo: float, hi: float = math.inf, *,
+       lo_open: bool = False, integer: bool = False, doc: str = "") -> Any:
+    """Declare one parameter: default, unit and the accepted interval [lo, hi] (or (lo, hi])."""
+    return field(default=default, metadata=dict(unit=unit, lo=lo, hi=hi, lo_open=lo_open,
+                                                integer=integer, doc=doc))
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    lo_br = "(" if meta["lo_open"] else "["
+    hi = "inf)" if math.isinf(meta["hi"]) else f"{meta['hi']!r}]"
+    kind = "an integer" if meta["integer"] else "a finite number"
+    return f"{kind} in {lo_br}{meta['lo']!r}, {hi} {meta['unit']}".rstrip()
+
+
+def _validate_fields(obj: Any, section: str) -> None:
+    for f in dataclasses.fields(obj):
+        meta = f.metadata
+        if "unit" not in meta:
+            continue
+        value = getattr(obj, f.name)
+        where = f"{section}{f.name}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"parameter '{where}': expected {_range_text(meta)}, "
+                                 f"got {value!r} of type {type(value).__name__}")
+        if meta["integer"] and not isinstance(value, int):
+            raise ParameterError(f"parameter '{where}': expected {_range_text(meta)}, got {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(f"parameter '{where}': expected {_range_text(meta)}, got {value!r}")
+        lo_ok = value > meta["lo"] if meta["lo_open"] else value >= meta["lo"]
+        if not lo_ok or value > meta["hi"]:
+            raise ParameterError(f"parameter '{where}': expected {_range_text(meta)}, got {value!r}")
+        if not meta["integer"]:
+            object.__setattr__(obj, f.name, float(value))
+
+
+def _from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ParameterError(f"unknown parameter(s) {', '.join(repr(section + u) for u in unknown)}; "
+                             f"accepted keys{' in [' + section.rstrip('.') + ']' if section else ''}: "
+                             f"{', '.join(sorted(known))}")
+    return cls(**dict(data))
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Mechanical and electrical parameters of the beam-column plant (sections 2 and 3).
+
+    Defaults are the paper's values. Construct with keywords or from a mapping/TOML
+    (:meth:`from_dict`, :func:`load_params`); every value is validated on construction.
+    """
+
+    # --- beam-column (section 2) ---
+    l_b: float = _p(400.0, "mm", 0.0, lo_open=True, doc="beam-column length between supports A and B")
+    r_b: float = _p(4.0, "mm", 0.0, lo_open=True, doc="radius of the solid circular cross-section")
+    E_b: float = _p(71.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the beam (EN AW-7075)")
+    rho_b: float = _p(2.85e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the beam")
+    # --- axial extensions (section 2) ---
+    l_ext: float = _p(8.9, "mm", 0.0, lo_open=True, doc="length of each axial extension")
+    b_ext: float = _p(6.0, "mm", 0.0, lo_open=True, doc="edge length of the square extension section")
+    E_ext: float = _p(210.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the extensions (1.4301)")
+    rho_ext: float = _p(7.81e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the extensions")
+    # --- discrete masses and springs (section 3.1) ---
+    m_s: float = _p(7.0, "g", 0.0, doc="sensor mass (strain gauges, cables) at x_s, lateral DOFs")
+    k_s: float = _p(6.2, "N/mm", 0.0, doc="sensor cable stiffness at x_s, lateral DOFs")
+    k_p: float = _p(29.5e3, "N/mm", 0.0, doc="short-circuited stack actuator stiffness at nodes 1 and N (K_e only)")
+    Theta: float = _p(5.0, "N/V", 0.0, lo_open=True, doc="actuator force per volt (eq. 5)")
+    k_l_e: float = _p(83.2e3, "N/mm", 0.0, lo_open=True, doc="lateral support stiffness, unloaded part (eq. 3)")
+    k_l_g: float = _p(22.1, "1/mm", 0.0, doc="lateral support stiffening per newton of axial load (eq. 3)")
+    k_r_e: float = _p(499.4e3, "N mm/rad", 0.0, doc="rotational support stiffness, unloaded part (eq. 3)")
+    k_r_g: float = _p(63.9, "mm/rad", 0.0, doc="rotational support stiffening per newton of axial load (eq. 3)")
+    zeta_1: float = _p(6.3e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 1 (eq. 2)")
+    zeta_3: float = _p(6.2e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 3 (eq. 2)")
+    n_elements: int = _p(32, "", 2, 2000, integer=True,
+                         doc="Euler-Bernoulli elements on the beam (even: a node at x_s = l_b/2)")
+    # --- loads (sections 2, 3.2) ---
+    F_x_m: float = _p(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
+    F_x_min: float = _p(337.0, "N", 0.0, doc="lower vertex of the axial load range")
+    F_x_max: float = _p(5000.0, "N", 0.0, lo_open=True, doc="upper vertex of the axial load range")
+    # --- electrical components (section 3.3) ---
+    G_pa: float = _p(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")
+    G_sg: float = _p(2.0e4, "V/1", 0.0, lo_open=True, doc="strain gauge amplifier gain (V per unit strain)")
+    rf_order: int = _p(6, "", 1, 12, integer=True, doc="order of the elliptic reconstruction filter")
+    rf_cutoff_hz: float = _p(2200.0, "Hz", 0.0, lo_open=True, doc="reconstruction filter cut-off (passband edge)")
+    rf_ripple_db: float = _p(0.1, "dB", 0.0, 3.0, lo_open=True,
+                             doc="reconstruction filter passband ripple (not given in the paper: our choice)")
+    rf_attenuation_db: float = _p(60.0, "dB", 10.0, 120.0,
+                                  doc="reconstruction filter stopband attenuation (not given in the paper: our choice)")
+    sg_order: int = _p(7, "", 1, 12, integer=True, doc="order of the strain gauge amplifier's Butterworth low-pass")
+    sg_cutoff_hz: float = _p(2000.0, "Hz", 0.0, lo_open=True, doc="strain gauge amplifier low-pass cut-off")
+    f_s: float = _p(5000.0, "Hz", 0.0, lo_open=True, doc="sampling rate of the real-time platform")
+    delay_samples: float = _p(1.5, "samples", 0.0, 100.0, doc="input-output delay of the real-time platform")
+    pade_order: int = _p(2, "", 0, 10, integer=True, doc="order of the Pade approximation of the delay (0: none)")
+
+    def __post_init__(self) -> None:
+        _validate_fields(self, "")
+        if self.n_elements % 2:
+            raise ParameterError(f"parameter 'n_elements': expected an even integer (a FE node is needed at "
+                                 f"x_s = l_b/2), got {self.n_elements}")
+        if not self.F_x_min < self.F_x_max:
+            raise ParameterError(f"parameters 'F_x_min', 'F_x_max': expected F_x_min < F_x_max, got "
+                                 f"{self.F_x_min} and {self.F_x_max}")
+        nyquist = self.f_s / 2.0
+        if self.pade_order and self.delay_samples == 0.0:
+            raise ParameterError("parameter 'pade_order': a Pade approximation needs delay_samples > 0; "
+                                 "set pade_order = 0 for no delay")
+        for key in ("rf_cutoff_hz", "sg_cutoff_hz"):
+            if getattr(self, key) >= 50.0 * nyquist:
+                raise ParameterError(f"parameter '{key}': expected a cut-off below 50 x f_s/2 = {50 * nyquist} Hz, "
+                                     f"got {getattr(self, key)}")
+
+    # --- unit conversions, the only place where g becomes t ---
+    @property
+    def rho_b_t_per_mm3(self) -> float:
+        """Beam density in t/mm^3."""
+        return self.rho_b / G_PER_T
+
+    @property
+    def rho_ext_t_per_mm3(self) -> float:
+        """Extension density in t/mm^3."""
+        return self.rho_ext / G_PER_T
+
+    @property
+    def m_s_t(self) -> float:
+        """Sensor mass in t."""
+        return self.m_s / G_PER_T
+
+    @property
+    def x_s(self) -> float:
+        """Sensor position x_s = l_b / 2 in mm (section 2)."""
+        return self.l_b / 2.0
+
+    @property
+    def T_s(self) -> float:
+        """Sampling period 1/f_s in s."""
+        return 1.0 / self.f_s
+
+    @property
+    def EI_b(self) -> float:
+        """Bending stiffness of the beam in N mm^2."""
+        return self.E_b * math.pi * self.r_b**4 / 4.0
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ModelParams":
+        """Build from a mapping of parameter keys; unknown keys raise :class:`ParameterError`."""
+        return _from_mapping(cls, data, "")
+
+    def replace(self, **changes: Any) -> "ModelParams":
+        """A copy with some parameters changed (validated again)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ParameterError(f"unknown parameter(s) {unknown}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float | int]:
+        """All parameters as a plain dict (paper units, as in the TOML file)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class WeightParams:
+    """H-infinity weights of section 4.2 (eq. 44-46, Table 1), TOML table ``[weights]``.
+
+    The frequency-dependent weights have the form of eq. 46,
+    ``W(s) = ((b^(-1/p) s + w_c) / (s + w_c a^(1/p)))^p`` with ``|W(0)| = 1/a`` and
+    ``|W(inf)| = 1/b``; the cut-offs are given in Hz here (w_c = 2 pi f_c).
+    """
+
+    W_d: float = _p(2.2, "N mm", 0.0, lo_open=True, doc="constant disturbance weight (eq. 45)")
+    W_u: float = _p(1.0, "1/V", 0.0, lo_open=True, doc="constant control weight (eq. 45)")
+    W_n_a: float = _p(1600.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(0)|")
+    W_n_b: float = _p(1.0 / 75.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(inf)|")
+    W_n_p: int = _p(4, "", 1, 8, integer=True, doc="noise weight order")
+    W_n_fc_hz: float = _p(400.0, "Hz", 0.0, lo_open=True, doc="noise weight cut-off")
+    W_y_a: float = _p(1.0 / 1000.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(0)|")
+    W_y_b: float = _p(5.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(inf)|")
+    W_y_p: int = _p(1, "", 1, 8, integer=True, doc="output weight order")
+    W_y_fc_hz: float = _p(400.0, "Hz", 0.0, lo_open=True, doc="output weight cut-off")
+
+    def __post_init__(self) -> None:
+        _validate_fields(self, "weights.")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "WeightParams":
+        """Build from the ``[weights]`` mapping; unknown keys raise :class:`ParameterError`."""
+        return _from_mapping(cls, data, "weights.")
+
+    def to_dict(self) -> dict[str, float | int]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    """Everything one TOML file declares: the model (top-level keys) and the weights ([weights])."""
+
+    model: ModelParams = field(default_factory=ModelParams)
+    weights: WeightParams = field(default_factory=WeightParams)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "DesignParams":
+        tables = {"weights": WeightParams}
+        flat = {k: v for k, v in data.items() if not isinstance(v, dict)}
+        sub = {k: v for k, v in data.items() if isinstance(v, dict)}
+        unknown_tables = sorted(set(sub) - set(tables))
+        if unknown_tables:
+            raise ParameterError(f"unknown table(s) {unknown_tables}; accepted tables: {sorted(tables)} "
+                                 f"(model parameters are top-level keys)")
+        return cls(model=ModelParams.from_dict(flat),
+                   weights=WeightParams.from_dict(sub.get("weights", {})))
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = self.model.to_dict()
+        out["weights"] = self.weights.to_dict()
+        return out
+
+
+def load_params(path: str | Path | None = None) -> DesignParams:
+    """Load a parameter TOML file; ``None`` gives the paper's defaults.
+
+    Raises
+    ------
+    ParameterError
+        On a missing or unreadable file, TOML syntax errors, unknown keys, wrong types,
+        non-finite values or values outside their accepted range; the message names the key.
+    """
+    if path is None:
+        return DesignParams()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParameterError(f"cannot read parameter file {str(p)!r}: {exc.strerror or exc}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"parameter file {str(p)!r} is not valid TOML: {exc}") from exc
+    return DesignParams.from_dict(data)

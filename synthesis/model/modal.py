@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from synthesis.model.fe import PlaneFE, build_plane_fe
-from synthesis.params import ModelParams
+from synthesis.params import ModelParams, ParameterError
 
 __all__ = ["ModalModel", "build_modal_model", "fe_mode"]
 
@@ -97,7 +97,11 @@ class ModalModel:
 def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
     """Project the FE model on its first mode at F_x,m with static correction (eq. 10-18)."""
     fe = build_plane_fe(p) if fe is None else fe
-    _, phi = fe_mode(fe, p.F_x_m)
+    try:
+        _, phi = fe_mode(fe, p.F_x_m)
+    except ValueError as exc:
+        raise ParameterError(f"parameter 'F_x_m': the modal basis load must give an oscillatory first mode "
+                             f"that moves at x_s ({exc})") from exc
     M_m = float(phi @ fe.M @ phi)
     K_e_m = float(phi @ fe.K_e @ phi)
     K_g_m = float(phi @ fe.K_g @ phi)

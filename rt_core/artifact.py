@@ -105,7 +105,7 @@ def _as_scalar(name: str, value: Any) -> float:
     return v
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ControllerArtifact:
     """A gain-scheduled controller, continuous and discrete, affine in F_x.
 
@@ -224,6 +224,18 @@ class ControllerArtifact:
         except (TypeError, ValueError) as exc:
             raise ArtifactError(f"meta: expected JSON-serialisable (no NaN), got {exc}") from None
         return meta
+
+    def __eq__(self, other: object) -> bool:
+        """Equal when every matrix, scalar and the meta dict are equal (``sha256`` is not compared)."""
+        if not isinstance(other, ControllerArtifact):
+            return NotImplemented
+        for k in MATRIX_KEYS + OPTIONAL_KEYS:
+            a, b = getattr(self, k), getattr(other, k)
+            if (a is None) != (b is None) or (a is not None and not np.array_equal(a, b)):
+                return False
+        return all(getattr(self, k) == getattr(other, k) for k in SCALAR_KEYS) and self.meta == other.meta
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
 
     # -- dimensions ---------------------------------------------------------------
     @property
@@ -353,6 +365,9 @@ class ControllerArtifact:
         data = p.read_bytes()
         digest = hashlib.sha256(data).hexdigest()
         arrays: dict[str, NDArray] = {}
+        if not data.startswith(b"PK\x03\x04"):
+            # np.load would treat a non-zip file as a pickle; say what it is instead
+            raise ArtifactError(f"{p}: expected a readable .npz (zip) file, got {len(data)} bytes without a zip header")
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as npz:
                 for key in npz.files:

@@ -135,11 +135,12 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
     ulim = lims[2]
 
     x_new = work[:n]
-    u_uns = work[n:n + nu]
+    u_sat = work[n:n + nu]
     du = work[n + nu:n + 2 * nu]
 
     # Output first (it uses x_k), then saturation, then the state update.
     saturated = False
+    ok = True
     for i in range(nu):
         acc_e = 0.0
         acc_g = 0.0
@@ -150,17 +151,17 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
             acc_e += De[i, j] * y[j]
             acc_g += Dg[i, j] * y[j]
         v = acc_e + F * acc_g
-        u_uns[i] = v
+        ok = ok and math.isfinite(v)
         if v > ulim:
-            du[i] = ulim - v
+            u_sat[i] = ulim  # exactly the limit, not v + (ulim - v)
             saturated = True
         elif v < -ulim:
-            du[i] = -ulim - v
+            u_sat[i] = -ulim
             saturated = True
         else:
-            du[i] = 0.0
+            u_sat[i] = v
+        du[i] = u_sat[i] - v
 
-    ok = True
     for i in range(n):
         acc_e = 0.0
         acc_g = 0.0
@@ -177,8 +178,6 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
         v = acc_e + F * acc_g
         ok = ok and math.isfinite(v)
         x_new[i] = v
-    for i in range(nu):
-        ok = ok and math.isfinite(u_uns[i])
 
     if not ok:
         for i in range(nu):
@@ -188,7 +187,7 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
     for i in range(n):
         x[i] = x_new[i]
     for i in range(nu):
-        u_out[i] = u_uns[i] + du[i]
+        u_out[i] = u_sat[i]
     if saturated:
         status |= _SATURATED
     return status

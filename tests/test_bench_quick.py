@@ -1,0 +1,72 @@
+"""The latency benchmark runs in smoke mode and writes sane JSON (no timing assertions)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+#: the smoke run takes ~20 s on the 2-core CI machine; the bound keeps a hang from stalling the suite
+SMOKE_TIMEOUT_S = 150
+
+
+def _get(d: dict, dotted: str):
+    for part in dotted.split("."):
+        d = d[part]
+    return d
+
+
+def test_import_is_cheap_and_api_is_exact():
+    code = ("import sys, benchmarks.latency as L, inspect\n"
+            "heavy = [m for m in ('numba', 'scipy', 'control', 'matplotlib', 'rt_core.loop') if m in sys.modules]\n"
+            "assert not heavy, heavy\n"
+            "assert list(inspect.signature(L.add_arguments).parameters) == ['parser']\n"
+            "assert list(inspect.signature(L.run).parameters) == ['args']\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+
+
+def test_enforce_names_the_failed_figure():
+    from benchmarks.latency import _enforce
+
+    res = {"paced": {"miss_rate": 0.01, "p999_us": 250.0}, "step": {"allocation": {"allocations_per_step": 0.0}}}
+    failed = _enforce(res, budget_us=200.0, max_miss_rate=1e-3)
+    assert any("paced.miss_rate" in f for f in failed) and any("paced.p999_us" in f for f in failed)
+    ok = {"paced": {"miss_rate": 0.0, "p999_us": 50.0}, "step": {"allocation": {"allocations_per_step": 0.0}}}
+    assert _enforce(ok, 200.0, 1e-3) == []
+
+
+def test_unknown_transport_is_an_error(capsys):
+    from benchmarks import latency
+
+    p = argparse.ArgumentParser()
+    latency.add_arguments(p)
+    assert latency.run(p.parse_args(["--transports", "udp", "--no-progress"])) == 2
+    assert "expected a comma list" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_smoke_run_writes_sane_json(tmp_path):
+    out = tmp_path / "bench.json"
+    code = ("import argparse, sys, benchmarks.latency as L\n"
+            "p = argparse.ArgumentParser(); L.add_arguments(p)\n"
+            f"sys.exit(L.run(p.parse_args(['--smoke', '--no-progress', '--json', {str(out)!r}])))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=SMOKE_TIMEOUT_S)
+    assert r.returncode == 0, r.stdout + r.stderr
+    res = json.loads(out.read_text())
+    positive = ["step.compiled.p50_us", "step.numpy.p50_us", "step.ratio_numpy_over_compiled", "step.order",
+                "paced.cycles", "paced.p999_us", "paced.rate_hz"]
+    for t in ("inproc", "ipc", "tcp"):
+        for loop in ("compiled", "python"):
+            positive += [f"roundtrip.{t}.{loop}.p50_us", f"roundtrip.{t}.{loop}.p999_us"]
+    for key in positive:
+        v = _get(res, key)
+        assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (key, v)
+    assert _get(res, "step.order") == 44
+    assert _get(res, "paced.misses") >= 0 and 0.0 <= _get(res, "paced.miss_rate") <= 1.0
+    assert _get(res, "step.allocation.allocations_per_step") == 0  # nothing allocated in the step
+    assert _get(res, "paced.png").endswith(".png") and (tmp_path / "bench_paced.png").stat().st_size > 0

@@ -19,7 +19,7 @@ import numpy as np
 import zmq
 from numba import njit
 
-from rt_core._native import EAGAIN, EINTR, ZMQ_DONTWAIT, now_ns, sleep_until_ns, timespec, zmq_errno, zmq_recv, zmq_send
+from rt_core._native import ZMQ_DONTWAIT, now_ns, recv_block, recv_nowait, sleep_until_ns, timespec, zmq_send
 from rt_core.protocol import (
     ACTUATOR_FRAME_SIZE,
     SENSOR_FRAME_SIZE,
@@ -56,24 +56,14 @@ def _sensor_values(k):  # pragma: no cover - compiled
 
 @njit(nogil=True)
 def _recv_one(sock, raw, spin, deadline_ns, ts):  # pragma: no cover - compiled
-    """Receive one message: spin with DONTWAIT (until deadline) or block (RCVTIMEO). -1 on timeout."""
-    size = raw.shape[0]
+    """Receive one message: spin with DONTWAIT (until deadline) or block (RCVTIMEO). -1 on timeout, -2 error."""
     if spin:
         while now_ns(ts) < deadline_ns:
-            n = zmq_recv(sock, raw.ctypes.data, size, ZMQ_DONTWAIT)
-            if n >= 0:
+            n = recv_nowait(sock, raw)
+            if n != -1:
                 return n
-            e = zmq_errno()
-            if e != EAGAIN and e != EINTR:
-                return -2
         return -1
-    n = zmq_recv(sock, raw.ctypes.data, size, 0)
-    if n >= 0:
-        return n
-    e = zmq_errno()
-    if e == EAGAIN or e == EINTR:
-        return -1
-    return -2
+    return recv_block(sock, raw)
 
 
 @njit(nogil=True)

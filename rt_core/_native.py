@@ -28,6 +28,8 @@ __all__ = [
     "clock_gettime",
     "clock_nanosleep",
     "now_ns",
+    "recv_block",
+    "recv_nowait",
     "sleep_until_ns",
     "CLOCK_MONOTONIC",
     "TIMER_ABSTIME",
@@ -115,6 +117,32 @@ def sleep_until_ns(t_ns, ts):  # pragma: no cover - compiled
     while rc == EINTR:
         rc = clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts.ctypes.data, 0)
     return rc
+
+
+@njit(nogil=True)
+def _recv(sock, raw, flags):  # pragma: no cover - compiled
+    n = zmq_recv(sock, raw.ctypes.data, raw.shape[0], flags)
+    if n >= 0:
+        return n
+    e = zmq_errno()
+    if e == EAGAIN or e == EINTR:
+        return -1
+    return -2
+
+
+@njit(nogil=True)
+def recv_block(sock, raw):  # pragma: no cover - compiled
+    """Blocking ``zmq_recv`` into uint8 ``raw`` (bounded by the socket's RCVTIMEO).
+
+    Returns the message size (may exceed ``raw``: truncated), -1 on timeout/EINTR, -2 on another error.
+    """
+    return _recv(sock, raw, 0)
+
+
+@njit(nogil=True)
+def recv_nowait(sock, raw):  # pragma: no cover - compiled
+    """Non-blocking ``zmq_recv``: the message size, -1 when none is queued (EAGAIN), -2 on an error."""
+    return _recv(sock, raw, ZMQ_DONTWAIT)
 
 
 def timespec() -> np.ndarray:

@@ -272,8 +272,7 @@ class ControllerArtifact:
         tuple of ndarray
             ``(Ad, Bd, Cd, Dd)`` with ``Ad = Ad_e + F_x Ad_g`` etc. (new arrays).
         """
-        f = float(F_x)
-        return (self.Ad_e + f * self.Ad_g, self.Bd_e + f * self.Bd_g, self.Cd_e + f * self.Cd_g, self.Dd_e + f * self.Dd_g)
+        return self._affine_at(DISCRETE_KEYS, F_x)
 
     def continuous_at(self, F_x: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Evaluate the continuous matrices at a load, without clamping.
@@ -288,8 +287,12 @@ class ControllerArtifact:
         tuple of ndarray
             ``(A_c, B_c, C_c, D_c)`` with ``A_c = A_e + F_x A_g`` etc.
         """
+        return self._affine_at(CONTINUOUS_KEYS, F_x)
+
+    def _affine_at(self, keys: tuple[str, ...], F_x: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         f = float(F_x)
-        return (self.A_e + f * self.A_g, self.B_e + f * self.B_g, self.C_e + f * self.C_g, self.D_e + f * self.D_g)
+        e, g = keys[0::2], keys[1::2]  # (X_e, X_g) pairs in A, B, C, D order
+        return tuple(getattr(self, ke) + f * getattr(self, kg) for ke, kg in zip(e, g))  # type: ignore[return-value]
 
     def anti_windup_at(self, F_x: float) -> NDArray[np.float64]:
         """Return ``Lw(F_x) = Lw_e + F_x Lw_g``, zeros ``(n, n_u)`` when the artifact has none."""

@@ -36,7 +36,7 @@ import zmq
 from numba import njit
 from numpy.typing import NDArray
 
-from ._native import EAGAIN, EINTR, ZMQ_DONTWAIT, now_ns, timespec, zmq_errno, zmq_recv, zmq_send
+from ._native import ZMQ_DONTWAIT, now_ns, recv_block, recv_nowait, timespec, zmq_send
 from .controller import Controller
 from .kernel import step_kernel
 from .protocol import (
@@ -213,6 +213,20 @@ def serve_frame(rx_rec, nbytes, t_rx, tx_rec, mats, lims, x, y, u, work, ctl, st
 
 
 @njit(nogil=True)
+def _hist_add(hist, value, bin_ns):  # pragma: no cover - compiled
+    """Count ``value`` in its bin (negative -> first, beyond the range -> last); True when it overflowed."""
+    nb = hist.shape[0]
+    b = value // bin_ns
+    over = b >= nb
+    if over:
+        b = nb - 1
+    if b < 0:
+        b = 0
+    hist[b] += 1
+    return over
+
+
+@njit(nogil=True)
 def account(stats, hist_lat, hist_comp, ctl, t_rx, t_sent, comp, sent_ok):  # pragma: no cover - compiled
     """Record one served cycle: counters, min/max, histograms, budget miss (compiled, real-time safe)."""
     stats[_CYCLES] += 1
@@ -229,22 +243,10 @@ def account(stats, hist_lat, hist_comp, ctl, t_rx, t_sent, comp, sent_ok):  # pr
     if comp > stats[_COMP_MAX]:
         stats[_COMP_MAX] = comp
     bin_ns = ctl[_BIN_NS]
-    nb = hist_lat.shape[0]
-    b = lat // bin_ns
-    if b >= nb:
-        b = nb - 1
+    if _hist_add(hist_lat, lat, bin_ns):
         stats[_LAT_OVF] += 1
-    if b < 0:
-        b = 0
-    hist_lat[b] += 1
-    nb = hist_comp.shape[0]
-    b = comp // bin_ns
-    if b >= nb:
-        b = nb - 1
+    if _hist_add(hist_comp, comp, bin_ns):
         stats[_COMP_OVF] += 1
-    if b < 0:
-        b = 0
-    hist_comp[b] += 1
     if lat > ctl[_BUDGET_NS]:
         stats[_MISSES] += 1
         stats[_PREV_MISS] = 1
@@ -258,28 +260,18 @@ def account(stats, hist_lat, hist_comp, ctl, t_rx, t_sent, comp, sent_ok):  # pr
 def _recv_compiled(sock, raw, ctl, ts):  # pragma: no cover - compiled
     """Wait for one message per the WAIT strategy. Returns its size, -1 (nothing yet) or -2 (error)."""
     wait = ctl[_WAIT]
-    size = raw.shape[0]
     if wait != _W_BLOCK:
         t_end = now_ns(ts) + ctl[_SPIN_NS]
         while True:
-            n = zmq_recv(sock, raw.ctypes.data, size, ZMQ_DONTWAIT)
-            if n >= 0:
+            n = recv_nowait(sock, raw)
+            if n != -1:
                 return n
-            e = zmq_errno()
-            if e != EAGAIN and e != EINTR:
-                return -2
             if ctl[_STOP] != 0:
                 return -1
             if wait == _W_SPIN_THEN_BLOCK and now_ns(ts) >= t_end:
                 break
     # blocking receive; the socket's RCVTIMEO bounds it so that STOP is seen
-    n = zmq_recv(sock, raw.ctypes.data, size, 0)
-    if n >= 0:
-        return n
-    e = zmq_errno()
-    if e == EAGAIN or e == EINTR:
-        return -1
-    return -2
+    return recv_block(sock, raw)
 
 
 @njit(nogil=True)

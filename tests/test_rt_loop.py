@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import subprocess
@@ -84,62 +85,65 @@ def test_loop_serves_a_plant_process(impl, transport, tmp_path):
     assert int(loop.stats.hist_lat.sum()) == s["cycles"] == int(loop.stats.hist_comp.sum())
 
 
+@contextlib.contextmanager
+def _inproc_pair(name: str):
+    """(loop side, plant side) of a connected inproc PAIR; the plant side's receives are bounded."""
+    ctx = zmq.Context()
+    a, b = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
+    a.bind(f"inproc://{name}")
+    b.connect(f"inproc://{name}")
+    b.setsockopt(zmq.RCVTIMEO, 5000)
+    try:
+        yield a, b
+    finally:
+        a.close(0)
+        b.close(0)
+        ctx.term()
+
+
 @pytest.mark.parametrize("wait", list(WaitStrategy))
 @pytest.mark.parametrize("impl", ["compiled", "python"])
 def test_wait_strategies_inproc_and_reset_and_stop(impl, wait):
     ctrl = Controller(random_artifact(6, seed=22))
-    ctx = zmq.Context()
-    a, b = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
-    a.bind("inproc://t")
-    b.connect("inproc://t")
-    b.setsockopt(zmq.RCVTIMEO, 5000)
-    loop = ControllerLoop(ctrl, a, config=LoopConfig(impl=impl, wait=wait, lock_memory=False, fifo_priority=None))
-    loop.prepare()
-    loop.start()
-    try:
-        u = []
-        for k in range(3):
-            b.send(pack_sensor(SensorFrame(k, time.monotonic_ns(), 2500.0, (0.1, 0.1))))
+    with _inproc_pair("t") as (a, b):
+        loop = ControllerLoop(ctrl, a, config=LoopConfig(impl=impl, wait=wait, lock_memory=False, fifo_priority=None))
+        loop.prepare()
+        loop.start()
+        try:
+            u = []
+            for k in range(3):
+                b.send(pack_sensor(SensorFrame(k, time.monotonic_ns(), 2500.0, (0.1, 0.1))))
+                u.append(unpack_actuator(b.recv()).u_V)
+            loop.request_reset()  # applied before the next step: the answer equals the first one again
+            b.send(pack_sensor(SensorFrame(3, time.monotonic_ns(), 2500.0, (0.1, 0.1))))
             u.append(unpack_actuator(b.recv()).u_V)
-        loop.request_reset()  # applied before the next step: the answer equals the first one again
-        b.send(pack_sensor(SensorFrame(3, time.monotonic_ns(), 2500.0, (0.1, 0.1))))
-        u.append(unpack_actuator(b.recv()).u_V)
-        assert u[3] == u[0] and u[1] != u[0]
-        t0 = time.monotonic()
-        while loop.stats[Counter.CYCLES] < 4 and time.monotonic() - t0 < 5:
-            time.sleep(0.001)
-        assert loop.running  # readable while it runs
-    finally:
-        loop.stop()
-        assert loop.join(STOP_TIMEOUT_S)  # leaves while idle: blocking receives are bounded by RCVTIMEO
-        a.close(0)
-        b.close(0)
-        ctx.term()
+            assert u[3] == u[0] and u[1] != u[0]
+            t0 = time.monotonic()
+            while loop.stats[Counter.CYCLES] < 4 and time.monotonic() - t0 < 5:
+                time.sleep(0.001)
+            assert loop.running  # readable while it runs
+        finally:
+            loop.stop()
+            assert loop.join(STOP_TIMEOUT_S)  # leaves while idle: blocking receives are bounded by RCVTIMEO
     assert loop.exit_code == ExitCode.STOPPED and not loop.running
 
 
 def test_max_cycles_and_budget_misses():
     ctrl = Controller(random_artifact(6, seed=23))
-    ctx = zmq.Context()
-    a, b = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
-    a.bind("inproc://m")
-    b.connect("inproc://m")
-    b.setsockopt(zmq.RCVTIMEO, 5000)
     # a budget of 1 ns: every cycle misses, and from the second frame on PREV_MISS is set
-    loop = ControllerLoop(ctrl, a, config=LoopConfig(max_cycles=3, budget_us=1e-3, lock_memory=False, fifo_priority=None))
-    loop.start()
-    try:
-        st = []
-        for k in range(3):
-            b.send(pack_sensor(SensorFrame(k, 0, 2500.0, (0.0, 0.0))))
-            st.append(unpack_actuator(b.recv()).status)
-        assert loop.join(STOP_TIMEOUT_S)
-    finally:
-        loop.stop()
-        loop.join(STOP_TIMEOUT_S)
-        a.close(0)
-        b.close(0)
-        ctx.term()
+    cfg = LoopConfig(max_cycles=3, budget_us=1e-3, lock_memory=False, fifo_priority=None)
+    with _inproc_pair("m") as (a, b):
+        loop = ControllerLoop(ctrl, a, config=cfg)
+        loop.start()
+        try:
+            st = []
+            for k in range(3):
+                b.send(pack_sensor(SensorFrame(k, 0, 2500.0, (0.0, 0.0))))
+                st.append(unpack_actuator(b.recv()).status)
+            assert loop.join(STOP_TIMEOUT_S)
+        finally:
+            loop.stop()
+            loop.join(STOP_TIMEOUT_S)
     assert loop.exit_code == ExitCode.MAX_CYCLES
     assert loop.stats[Counter.MISSES] == 3 and loop.stats.snapshot()["miss_rate"] == 1.0
     assert not st[0] & LoopStatus.PREV_MISS and all(s & LoopStatus.PREV_MISS for s in st[1:])

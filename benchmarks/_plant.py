@@ -228,7 +228,11 @@ class PlantSide:
 
 
 def _serve(ctl_ep: str, sensor_ep: str, actuator_ep: str, idle_timeout_ms: int) -> int:
+    from benchmarks.latency import ZMQ_IO_FIFO_PRIORITY
+    from rt_core.rt_hygiene import set_context_thread_priority
+
     ctx = zmq.Context()
+    set_context_thread_priority(ctx, ZMQ_IO_FIFO_PRIORITY)  # before any socket: applies to the I/O thread
     cmd = ctx.socket(zmq.PAIR)
     cmd.setsockopt(zmq.LINGER, 0)
     cmd.setsockopt(zmq.RCVTIMEO, idle_timeout_ms)

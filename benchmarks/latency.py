@@ -47,6 +47,8 @@ MODES: dict[str, dict[str, float]] = {
 }
 #: the spin of the pacer before each absolute deadline, us (covers the wake-up latency of clock_nanosleep)
 PACER_SPIN_US = 30.0
+#: SCHED_FIFO priority requested for libzmq's I/O threads (benchmark and plant processes)
+ZMQ_IO_FIFO_PRIORITY = 55
 #: how long to wait for a plant process to import and compile, s
 PLANT_START_TIMEOUT_S = 90.0
 
@@ -575,7 +577,11 @@ def run(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {"meta": {"mode": mode, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                     "host": platform.node(), "cpus": os.cpu_count(), "versions": _versions(),
                                     "controller": source, "budget_us": args.budget_us, "counts": m}}
+    from rt_core.rt_hygiene import set_context_thread_priority
+
     ctx = zmq.Context()
+    # libzmq's I/O thread carries every ipc/tcp frame: keep it from being preempted by ordinary load
+    res["meta"]["zmq_io_threads"] = set_context_thread_priority(ctx, ZMQ_IO_FIFO_PRIORITY).as_dict()
     rigs: dict[str, _Rig] = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="beamctl-bench-") as tmp, _Progress(not args.no_progress) as prog:

@@ -1,87 +1,35 @@
 """The ``beamctl`` command: one entry point, one subcommand per job.
 
-Each subcommand imports its machinery lazily, so ``beamctl --help`` and the runtime
-subcommands start without loading cvxpy or scipy.
+Subcommands are registered by the packages that own them (``synthesis.commands``,
+``hil.commands``, ``benchmarks.latency``); each imports its machinery lazily, so
+``beamctl --help`` and the runtime subcommands start without loading cvxpy.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import sys
-from typing import Any, Callable, Sequence
+from typing import Sequence
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "CLIError"]
 
 
 class CLIError(Exception):
     """A user-facing error: printed as ``beamctl <cmd>: error: ...`` with exit status 2."""
 
 
-def _parse_loads(text: str) -> list[float]:
-    try:
-        loads = [float(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated loads in N, e.g. 337,2500,3000; got {text!r}")
-    if not loads or any(not (F >= 0.0 and F < 1e7) for F in loads):
-        raise argparse.ArgumentTypeError(f"expected loads in N in [0, 1e7), got {text!r}")
-    return loads
+#: modules with an ``add_subcommands(subparsers)`` function, in help order
+_COMMAND_MODULES = ("synthesis.commands", "hil.commands")
 
 
-def _print_json(obj: Any) -> None:
-    json.dump(obj, sys.stdout, indent=2, allow_nan=False)
-    sys.stdout.write("\n")
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from benchmarks import latency
 
-
-# --------------------------------------------------------------------------- model
-def _add_model(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("model", help="build the beam-column model; critical loads, resonances, Fig. 5",
-                       description="Build the FE -> modal -> electrical -> LPV plant chain of the paper "
-                                   "(section 3) and report critical loads and first resonance frequencies.")
-    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the paper's values)")
-    p.add_argument("--loads", type=_parse_loads, default=[337.0, 2500.0, 3000.0], metavar="F1,F2,...",
-                   help="axial loads in N for the resonance table (default 337,2500,3000)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--plot", metavar="DIR", help="write Fig. 5a and 5b as PNG into DIR")
-    p.set_defaults(func=_cmd_model)
-
-
-def _cmd_model(args: argparse.Namespace) -> int:
-    from synthesis.model.report import PAPER_VALUES, model_report, write_model_figures
-    from synthesis.params import load_params
-
-    params = load_params(args.params).model
-    report = model_report(params, args.loads)
-    if args.plot:
-        report["figures"] = [str(p) for p in write_model_figures(params, args.plot, args.loads)]
-    if args.json:
-        _print_json(report)
-        return 0
-    from rich.console import Console
-    from rich.table import Table
-
-    con = Console()
-    t = Table(title="beam-column model")
-    t.add_column("quantity")
-    t.add_column("modal model", justify="right")
-    t.add_column("full FE", justify="right")
-    t.add_column("paper", justify="right")
-    cl = report["critical_load_N"]
-    t.add_row("critical load F_x,cr (N)", f"{cl['modal']:.0f}", f"{cl['fe']:.0f}",
-              f"{PAPER_VALUES['critical_load_N']:.0f}")
-    for row in report["first_resonance_hz"]:
-        fmt = lambda v: "buckled" if v is None else f"{v:.1f}"  # noqa: E731
-        t.add_row(f"first resonance at {row['load_N']:.0f} N (Hz)", fmt(row["modal"]), fmt(row["fe"]),
-                  "" if row["paper"] is None else f"{row['paper']:.0f}")
-    con.print(t)
-    con.print(f"plant order (2 channels): {report['plant_order']}   FE DOFs: {report['fe_dofs']}")
-    for fig in report.get("figures", []):
-        con.print(f"wrote {fig}")
-    return 0
-
-
-# --------------------------------------------------------------------------- parser
-_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_model]
+    p = sub.add_parser("bench", help="latency benchmarks of the runtime (step, round trip, paced 5 kHz)",
+                       description=(latency.__doc__ or "").strip().splitlines()[0])
+    latency.add_arguments(p)
+    p.set_defaults(func=latency.run)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,8 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Gain-scheduled H-infinity buckling control of an axially loaded beam-column: "
                     "model, synthesis, real-time runtime and HIL emulation.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in _SUBCOMMANDS:
-        add(sub)
+    for name in _COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue  # a package without subcommands yet
+        mod.add_subcommands(sub)
+    _add_bench(sub)
     return parser
 
 

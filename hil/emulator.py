@@ -1,0 +1,476 @@
+"""The plant emulator: the truth plant (:mod:`hil.truth`) behind the rt_core frame protocol.
+
+``Emulator`` holds the truth model, the calibrated imperfection and a load profile, and serves a
+controller over one ZeroMQ PAIR socket that it **binds** (the controller connects):
+
+- lock-step (deterministic, as fast as the controller answers): sample k, send sensor frame k,
+  integrate [t_k, t_k+1) with the held output, wait for the answer to frame k, hold it over
+  [t_k+1, t_k+2). The output computed from sample k thus acts one sample later, held by a ZOH:
+  1.5 samples of effective delay (one sample of computation/transport, half a sample of ZOH), the
+  true delay that the design model approximates by a Padé term.
+- real time: own 5 kHz clock (absolute ``clock_nanosleep`` then a short spin); at each tick the
+  answer to the previous frame is applied if it arrived in time, otherwise u is held and a miss is
+  counted.
+
+The compiled loop (:func:`hil._kernel.serve_loop`) runs in its own thread with the GIL released and
+hands rows to the writer (this thread) through a ring buffer; the writer appends them to the HDF5
+recording (:mod:`hil.recording`), flushes, and reports progress. The process entry point
+``beamctl emulator`` (or ``python -m hil.emulator``) prints JSON lines on stdout: ``ready`` (with
+the bound endpoint), ``progress`` and ``done``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import scipy.linalg
+import zmq
+from numpy.typing import NDArray
+
+from hil import _kernel as K
+from hil.calibration import Calibration, calibrate
+from hil.profiles import LoadProfile, parse_profile
+from hil.truth import PlantConfig, TruthModel, build_truth_model, load_plant_config
+
+__all__ = ["Emulator", "EmulatorResult", "pack_model", "plane_system", "add_emulator_arguments", "emulator_main",
+           "serve_and_record", "warm_up", "wait_for_peer", "RING_ROWS", "HANDSHAKE_TIMEOUT_S"]
+
+#: rows of the ring between the compiled loop and the writer (13 s at 5 kHz)
+RING_ROWS = 1 << 16
+#: how long the emulator waits for a controller to connect, s
+HANDSHAKE_TIMEOUT_S = 60.0
+#: the connecting side attaches its pipe just after the bound side's handshake event
+HANDSHAKE_SETTLE_S = 0.05
+#: receive timeout of the compiled loop's blocking receive (then it checks stop and the lock-step timeout), ms
+RECV_POLL_MS = 50
+#: real time: sleep until this long before a tick, then spin, ns (as the benchmark pacer)
+SPIN_NS = 30_000
+#: grid step of the tabulated exact discretisation, N. The transition matrices are analytic in F_x and
+#: change by ~T^2 K_g,m ~ 1e-5 per N, so linear interpolation over 2 N errs by ~1e-10 (checked against
+#: expm at mid-grid in tests/test_hil_emulator.py)
+F_TABLE_STEP_N = 2.0
+#: writer poll period, s
+WRITER_POLL_S = 0.05
+
+
+def _stage_matrices(A: NDArray, B: NDArray, T: float, nsub: int) -> tuple[NDArray, NDArray]:
+    """exp(A tau) and int_0^tau exp(A s) ds B at tau = i T / (2 nsub), i = 0..2 nsub (Van Loan's block exponential)."""
+    n = A.shape[0]
+    E = np.empty((2 * nsub + 1, n, n))
+    G = np.empty((2 * nsub + 1, n))
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = A
+    aug[:n, n] = B[:, 0]
+    for i in range(2 * nsub + 1):
+        ex = scipy.linalg.expm(aug * (i * T / (2 * nsub)))
+        E[i] = ex[:n, :n]
+        G[i] = ex[:n, n]
+    return E, G
+
+
+def plane_system(model: TruthModel, F_x: float) -> tuple[NDArray, NDArray, NDArray]:
+    """Continuous linear system of one plane at load F_x (N) without the voltage limit.
+
+    States ``[x_rf, eta, eta', x_sg]``, inputs u (V, real-time output) and d (N mm). Returns (A, B_u, B_d).
+    """
+    rf, sg, n = model.rf, model.sg, model.n_modes
+    nrf, ns = rf.n, sg.n
+    nz = nrf + 2 * n + ns
+    G_pa = model.params.G_pa
+    A = np.zeros((nz, nz))
+    Bu = np.zeros(nz)
+    Bd = np.zeros(nz)
+    r, e, v, s = slice(0, nrf), slice(nrf, nrf + n), slice(nrf + n, nrf + 2 * n), slice(nrf + 2 * n, nz)
+    A[r, r] = rf.A
+    Bu[r] = rf.B[:, 0]
+    A[e, v] = np.eye(n)
+    A[v, e] = -(model.K_e_m - F_x * model.K_g_m)
+    A[v, v] = -model.D_m
+    A[v, r] = G_pa * np.outer(model.b_u, rf.C[0])  # V_p = G_pa (C_rf x_rf + D_rf u)
+    Bu[v] = G_pa * model.b_u * rf.D[0, 0]
+    Bd[v] = model.b_d
+    bsg = sg.B[:, 0]
+    A[s, e] = np.outer(bsg, model.c_strain)
+    A[s, r] = G_pa * model.r_u * np.outer(bsg, rf.C[0])
+    A[s, s] = sg.A
+    Bu[s] = G_pa * model.r_u * rf.D[0, 0] * bsg
+    Bd[s] = model.r_d * bsg
+    return A, Bu, Bd
+
+
+def _discretise(model: TruthModel, F_x: NDArray, T: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Exact discretisation over T at each load of ``F_x``: ZOH of u, first-order hold of d.
+
+    ``x(T) = Phi x + Gu u + Ga d(0) + Gb (d(T) - d(0))``, from one block exponential per load
+    (Van Loan, "Computing integrals involving the matrix exponential", IEEE TAC 1978), batched.
+    """
+    nz = plane_system(model, 0.0)[0].shape[0]
+    M = np.zeros((len(F_x), nz + 3, nz + 3))
+    for i, F in enumerate(F_x):
+        A, Bu, Bd = plane_system(model, float(F))
+        M[i, :nz, :nz] = A
+        M[i, :nz, nz] = Bu
+        M[i, :nz, nz + 1] = Bd
+        M[i, nz + 1, nz + 2] = 1.0 / T  # d' = (d(T) - d(0)) / T carried by the last state
+    ex = scipy.linalg.expm(M * T)
+    return ex[:, :nz, :nz], ex[:, :nz, nz], ex[:, :nz, nz + 1], ex[:, :nz, nz + 2]
+
+
+def pack_model(model: TruthModel, calib: Calibration, noise: bool = True, F_table_max_N: float | None = None) -> tuple:
+    """The tuple of arrays the compiled kernel reads (see :func:`hil._kernel.advance`).
+
+    The exact discretisation is tabulated every ``F_TABLE_STEP_N`` from 0 to ``F_table_max_N``
+    (default 1.2 F_x,max of the parameters); loads outside the table use the RK4 path.
+    """
+    p, pl = model.params, model.plant
+    T = 1.0 / p.f_s
+    nsub = model.substeps()
+    E, G = _stage_matrices(model.rf.A, model.rf.B, T, nsub)
+    sc = np.zeros(K.N_SCALARS)
+    th = math.radians(calib.direction_deg)
+    sc[K.S_RU], sc[K.S_RD], sc[K.S_DRF] = model.r_u, model.r_d, float(model.rf.D[0, 0])
+    sc[K.S_GPA], sc[K.S_VLIM] = p.G_pa, pl.V_p_limit_V
+    sc[K.S_M0], sc[K.S_E] = calib.M_0_Nmm, calib.e_mm
+    sc[K.S_DIRY], sc[K.S_DIRZ] = math.cos(th), math.sin(th)
+    sc[K.S_QSCALE] = 1.0 / (p.G_sg * model.C_y_m)  # eq. 53 with y_b = y / G_sg
+    sc[K.S_T] = T
+    sc[K.S_NOISE_Y] = pl.noise_y_V if noise else 0.0
+    sc[K.S_NOISE_F] = pl.noise_F_N if noise else 0.0
+    F_hi = 1.2 * p.F_x_max if F_table_max_N is None else F_table_max_N
+    Fgrid = np.arange(0.0, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
+    Phi, Gu, Ga, Gb = _discretise(model, Fgrid, T)
+    c = np.ascontiguousarray
+    return (c(model.K_e_m), c(model.K_g_m), c(model.D_m), c(model.b_u), c(model.b_d), c(model.c_strain),
+            c(model.c_mid), c(model.sg.A), c(model.sg.B[:, 0]), c(model.sg.C[0]), c(E), c(G), c(model.rf.C[0]), sc,
+            Fgrid, c(Phi), c(Gu), c(Ga), c(Gb))
+
+
+@dataclass
+class EmulatorResult:
+    """How a served run ended: ``reason`` (see ``hil._kernel.REASON_NAMES``), rows, counters."""
+
+    reason: str
+    rows: int
+    counters: dict[str, int]
+    wall_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"reason": self.reason, "rows": self.rows, "counters": self.counters, "wall_s": self.wall_s, **self.extra}
+
+
+class Emulator:
+    """The truth plant with its imperfection and load profile, ready to serve.
+
+    Parameters
+    ----------
+    config
+        Plant parameters (:func:`hil.truth.load_plant_config`); default: the shipped defaults.
+    profile
+        The load profile; default: constant 337 N.
+    noise
+        False switches the measurement noise off (tests against a reference solver).
+    """
+
+    def __init__(self, config: PlantConfig | None = None, profile: LoadProfile | None = None, noise: bool = True) -> None:
+        self.config = config or load_plant_config()
+        self.model = build_truth_model(self.config)
+        self.calibration = calibrate(self.model)
+        self.profile = profile or parse_profile(None)
+        self.mdl = pack_model(self.model, self.calibration, noise=noise)
+        self.ctl = np.zeros(K.N_CTL, np.int64)
+        self.f_s = self.model.params.f_s
+
+    def initial_state(self) -> NDArray:
+        """Static equilibrium at F_x(0) with u = 0: the beam deformed by the imperfection, filters settled.
+
+        Returns Z (2, n_z): per plane ``[x_rf, eta, eta', x_sg]``.
+        """
+        A, _, Bd = plane_system(self.model, float(self.profile.evaluate(0.0)))
+        F0 = float(self.profile.evaluate(0.0))
+        th = math.radians(self.calibration.direction_deg)
+        Z = np.zeros((2, A.shape[0]))
+        for p, dirp in enumerate((math.cos(th), math.sin(th))):
+            Z[p] = -np.linalg.solve(A, Bd * self.calibration.moment_Nmm(F0) * dirp)
+        return Z
+
+    def simulate(self, u_seq: NDArray, Z: NDArray | None = None, force_rk4: bool = False
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+        """Open-loop run without sockets (noise not applied): u_seq (n, 2) V held per sample.
+
+        Returns y (n, 2) V, q_true (n, 2) mm, F_x (n,) N at the sample times t_k = k / f_s.
+        """
+        Z = self.initial_state() if Z is None else np.array(Z, float)
+        u_seq = np.ascontiguousarray(u_seq, float)
+        n = u_seq.shape[0]
+        y, q, F = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
+        code, par, tt, tF = self.profile.as_arrays()
+        K.simulate(self.mdl, Z, code, par, tt, tF, u_seq, 0, bool(force_rk4), y, q, F)
+        return y, q, F
+
+    def request_stop(self) -> None:
+        """Ask the loop to leave at the next sample (safe from a signal handler or another thread)."""
+        self.ctl[K.K_STOP] = 1
+
+    def serve(self, sock: zmq.Socket, *, realtime: bool = False, duration_s: float | None = None,
+              q_stop_mm: float = 0.0, sat_hold_s: float = 0.0, timeout_s: float = 10.0,
+              recorder: Any = None, progress: Callable[[dict], None] | None = None,
+              progress_period_s: float = 0.5) -> EmulatorResult:
+        """Serve a connected controller on a PAIR socket until the duration, a stop condition or a stop request.
+
+        ``duration_s`` None: the profile's duration (a constant profile runs until stopped).
+        ``q_stop_mm`` > 0: stop when |q| from strains exceeds it; ``sat_hold_s`` > 0: stop after that long
+        of continuous actuator saturation (stack limit or controller limit). ``timeout_s``: lock-step
+        limit on one answer. ``recorder``: a :class:`hil.recording.RunRecorder` (or None).
+        """
+        from rt_core._native import timespec
+        from rt_core.protocol import actuator_buffer, sensor_buffer
+
+        dur = self.profile.duration_s if duration_s is None else duration_s
+        n_max = -1 if math.isinf(dur) else int(round(dur * self.f_s))
+        fbuf = np.zeros((RING_ROWS, K.N_FCOLS))
+        ibuf = np.zeros((RING_ROWS, K.N_ICOLS), np.int64)
+        Z = self.initial_state()
+        code, par, tt, tF = self.profile.as_arrays()
+        raw_s, rec_s = sensor_buffer()
+        raw_a, rec_a = actuator_buffer()
+        sock.setsockopt(zmq.RCVTIMEO, RECV_POLL_MS)
+        sock.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
+        ctl = self.ctl
+        err: list[BaseException] = []
+
+        def body() -> None:
+            try:
+                K.serve_loop(sock.underlying, int(realtime), self.mdl, Z, code, par, tt, tF,
+                             int(self.config.plant.seed), n_max, float(q_stop_mm), int(round(sat_hold_s * self.f_s)),
+                             int(timeout_s * 1e9), int(round(1e9 / self.f_s)), SPIN_NS,
+                             raw_s, rec_s, raw_a, rec_a, timespec(), fbuf, ibuf, ctl)
+            except BaseException as exc:  # pragma: no cover - reported below
+                err.append(exc)
+                ctl[K.K_REASON] = K.R_RECV_ERROR
+
+        t_wall = time.monotonic()
+        th = threading.Thread(target=body, name="hil-emulator", daemon=True)
+        th.start()
+        last_progress = 0.0
+        while True:
+            alive = th.is_alive()
+            self._drain(fbuf, ibuf, recorder)
+            now = time.monotonic()
+            if progress is not None and (now - last_progress >= progress_period_s or not alive):
+                last_progress = now
+                progress(self._progress(fbuf))
+            if not alive:
+                break
+            th.join(WRITER_POLL_S)
+        if err:
+            raise err[0]
+        self._drain(fbuf, ibuf, recorder)
+        counters = {"misses": int(ctl[K.K_MISSES]), "late_frames": int(ctl[K.K_LATE]),
+                    "overruns": int(ctl[K.K_OVERRUNS]), "send_failures": int(ctl[K.K_SEND_FAIL]),
+                    "lost_rows": int(ctl[K.K_LOST]), "bad_frames": int(ctl[K.K_BAD])}
+        return EmulatorResult(reason=K.REASON_NAMES[int(ctl[K.K_REASON])], rows=int(ctl[K.K_ROWS]),
+                              counters=counters, wall_s=time.monotonic() - t_wall)
+
+    def _drain(self, fbuf: NDArray, ibuf: NDArray, recorder: Any) -> None:
+        ctl = self.ctl
+        rows, written = int(ctl[K.K_ROWS]), int(ctl[K.K_WRITTEN])
+        R = fbuf.shape[0]
+        if rows - written > R:  # real time only: the loop overwrote rows the writer had not taken
+            written = rows - R
+        while written < rows:
+            lo = written % R
+            hi = min(lo + (rows - written), R)
+            if recorder is not None:
+                recorder.append(fbuf[lo:hi], ibuf[lo:hi])
+            written += hi - lo
+        ctl[K.K_WRITTEN] = written
+
+    def _progress(self, fbuf: NDArray) -> dict:
+        rows = int(self.ctl[K.K_ROWS])
+        if rows == 0:
+            return {"event": "progress", "rows": 0}
+        r = fbuf[(rows - 1) % fbuf.shape[0]]
+        return {"event": "progress", "rows": rows, "t_s": float(r[K.C_T]), "F_x_N": float(r[K.C_F]),
+                "q_mm": float(math.hypot(r[K.C_Q0], r[K.C_Q1]))}
+
+    def describe(self) -> dict[str, Any]:
+        """Attributes for the recording: parameters, calibration, profile, integration."""
+        m = self.model
+        return {"plant_params": self.config.to_dict(), "plant_params_source": self.config.source,
+                "calibration": self.calibration.to_dict(), "profile": self.profile.describe(),
+                "n_modes_per_plane": m.n_modes, "rk4_substeps": m.substeps(),
+                "mode_frequencies_hz_at_F_x_m": (m.omega_m / (2 * math.pi)).tolist(),
+                "fe_critical_load_N": m.fe_critical_load_N, "C_y_m": m.C_y_m, "G_sg": m.params.G_sg,
+                "f_s_Hz": self.f_s, "effective_delay_samples": 1.5, "seed": int(self.config.plant.seed),
+                "noise_y_V_rms": m.plant.noise_y_V, "noise_F_N_rms": m.plant.noise_F_N,
+                "V_p_limit_V": m.plant.V_p_limit_V}
+
+
+def wait_for_peer(sock: zmq.Socket, mon: zmq.Socket, timeout_s: float = HANDSHAKE_TIMEOUT_S,
+                  stop: Callable[[], bool] | None = None) -> None:
+    """Block until a peer has connected to the bound socket and completed the ZMTP handshake.
+
+    ``mon`` is ``sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)``, attached *before* the
+    endpoint is announced (an event before the monitor exists is lost).
+
+    Raises
+    ------
+    TimeoutError
+        No peer within ``timeout_s``.
+    """
+    from zmq.utils.monitor import recv_monitor_message
+
+    try:
+        t_end = time.monotonic() + timeout_s
+        while True:
+            if mon.poll(100):
+                recv_monitor_message(mon)
+                break
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"emulator: expected a controller to connect within {timeout_s} s, none did")
+            if stop is not None and stop():
+                raise InterruptedError("emulator: stopped while waiting for a controller")
+    finally:
+        sock.disable_monitor()
+        mon.close(0)
+    time.sleep(HANDSHAKE_SETTLE_S)
+
+
+def add_emulator_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``beamctl emulator`` (also ``python -m hil.emulator``)."""
+    p.add_argument("--bind", required=True, metavar="ENDPOINT",
+                   help="ZeroMQ endpoint the emulator binds a PAIR socket on (ipc://..., tcp://127.0.0.1:PORT or :*)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--duration", type=float, metavar="S", help="seconds of plant time (default: the profile's; "
+                                                               "constant: until stopped)")
+    p.add_argument("--profile", metavar="SPEC", help="constant[:F0], ramp[:F0[:rate[:F_end]]], step or a CSV file "
+                                                     "of t_s,F_x_N (default: constant 337 N)")
+    p.add_argument("--plant-params", metavar="FILE.toml", help="plant parameters (default: hil/data/plant_default.toml)")
+    p.add_argument("--record", metavar="FILE.h5", help="write the run to this HDF5 file")
+    p.add_argument("--q-stop-mm", type=float, default=0.0, help="stop when |q| exceeds this (0: never)")
+    p.add_argument("--sat-hold-s", type=float, default=0.0, help="stop after this long of continuous saturation (0: never)")
+    p.add_argument("--timeout-s", type=float, default=10.0, help="lock-step: longest wait for one answer")
+    p.add_argument("--seed", type=int, help="noise seed (overrides plant.seed)")
+    p.add_argument("--attrs", default="{}", help=argparse.SUPPRESS)  # JSON attributes from `beamctl run`
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stdout")
+
+
+def _emit(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def serve_and_record(emu: Emulator, sock: zmq.Socket, *, record: str | Path | None, attrs: dict[str, Any],
+                     mode: str = "lockstep", duration_s: float | None = None, q_stop_mm: float = 0.0,
+                     sat_hold_s: float = 0.0, timeout_s: float = 10.0,
+                     progress: Callable[[dict], None] | None = None) -> EmulatorResult | None:
+    """Serve a connected controller and record the run; the recording is closed whatever happens.
+
+    Returns None when interrupted before the loop finished (an exception propagated).
+    """
+    from hil.recording import RunRecorder
+
+    attrs = dict(attrs)
+    attrs.update(emu.describe())
+    attrs["emulator_mode"] = mode
+    rec = RunRecorder(record, attrs) if record else None
+    res = None
+    try:
+        res = emu.serve(sock, realtime=mode == "realtime", duration_s=duration_s, q_stop_mm=q_stop_mm,
+                        sat_hold_s=sat_hold_s, timeout_s=timeout_s, recorder=rec, progress=progress)
+    finally:
+        if rec is not None:
+            results: dict[str, Any] = {"complete": res is not None and res.reason != "stopped",
+                                       "stop_reason": "interrupted" if res is None or res.reason == "stopped"
+                                       else res.reason}
+            if res is not None:
+                results.update({"counters": res.counters, "wall_time_s": res.wall_s})
+            rec.close(results)
+    return res
+
+
+def warm_up(emu: Emulator) -> None:
+    """Compile the kernel and the serving loop now (not on the first frame)."""
+    from rt_core._native import timespec
+    from rt_core.protocol import actuator_buffer, sensor_buffer
+
+    emu.simulate(np.zeros((2, 2)))
+    code, par, tt, tF = emu.profile.as_arrays()
+    K.serve_loop(0, 0, emu.mdl, emu.initial_state(), code, par, tt, tF, 0, 0, 0.0, 0, 1, 200_000, SPIN_NS,
+                 *sensor_buffer(), *actuator_buffer(), timespec(), np.zeros((1, K.N_FCOLS)),
+                 np.zeros((1, K.N_ICOLS), np.int64), np.zeros(K.N_CTL, np.int64))
+
+
+def emulator_main(args: argparse.Namespace) -> int:
+    """Run the emulator process: bind, wait for a controller, serve, record; returns an exit status."""
+    import dataclasses
+
+    config = load_plant_config(args.plant_params)
+    if args.seed is not None:
+        config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=args.seed))
+    profile = parse_profile(args.profile)
+    emu = Emulator(config, profile)
+    stop_flag = {"stop": False}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop_flag["stop"] = True
+        emu.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    warm_up(emu)  # the first frame must not wait for numba
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.PAIR)
+    sock.setsockopt(zmq.LINGER, 0)
+    try:
+        mon = sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
+        sock.bind(args.bind)
+        endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        _emit({"event": "ready", "endpoint": endpoint, "calibration": emu.calibration.to_dict(),
+               "rk4_substeps": emu.model.substeps()})
+        try:
+            wait_for_peer(sock, mon, stop=lambda: stop_flag["stop"])
+        except InterruptedError:
+            _emit({"event": "done", "reason": "stopped", "rows": 0})
+            return 130
+        attrs = dict(json.loads(args.attrs))
+        attrs["endpoint"] = endpoint
+        res = serve_and_record(emu, sock, record=args.record, attrs=attrs, mode=args.mode, duration_s=args.duration,
+                               q_stop_mm=args.q_stop_mm, sat_hold_s=args.sat_hold_s, timeout_s=args.timeout_s,
+                               progress=None if args.quiet else _emit)
+        assert res is not None
+        _emit({"event": "done", **res.to_dict()})
+        return 130 if res.reason == "stopped" else 0
+    finally:
+        sock.close(0)
+        ctx.term()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hil.emulator ...``: the same as ``beamctl emulator ...``."""
+    from hil.cli import CLIError
+    from synthesis.params import ParameterError
+
+    p = argparse.ArgumentParser(prog="beamctl emulator", description=__doc__.strip().splitlines()[0])
+    add_emulator_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return emulator_main(args)
+    except (ParameterError, CLIError, ValueError) as exc:
+        print(f"beamctl emulator: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

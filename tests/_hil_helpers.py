@@ -1,0 +1,53 @@
+"""Helpers for the hil tests: an independent reference integration of the truth plant (scipy solve_ivp)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from hil.emulator import Emulator, plane_system
+
+
+def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: float = 1e-13):
+    """Integrate the continuous truth plant sample by sample with DOP853.
+
+    Independent of the emulator's discretisation: F_x(t) is the profile evaluated at every time the
+    solver asks (not linear within a sample), d(t) = (M_0 + e F_x(t)) direction, and the stack
+    voltage is limited inside the right-hand side. Returns y (n, 2) V and q_true (n, 2) mm at t_k.
+    """
+    m, cal = emu.model, emu.calibration
+    T = 1.0 / m.params.f_s
+    A0, Bu, Bd = plane_system(m, 0.0)
+    A1 = plane_system(m, 1.0)[0] - A0  # A(F) = A0 + F A1 (exactly affine)
+    nrf, n = m.rf.n, m.n_modes
+    v = slice(nrf + n, nrf + 2 * n)
+    G_pa, lim = m.params.G_pa, m.plant.V_p_limit_V
+    Crf, Drf = m.rf.C[0], float(m.rf.D[0, 0])
+    sg_b = m.sg.B[:, 0]
+    th = math.radians(cal.direction_deg)
+    Z = emu.initial_state()
+    y = np.zeros((len(u_seq), 2))
+    q = np.zeros((len(u_seq), 2))
+    for p, dirp in enumerate((math.cos(th), math.sin(th))):
+        z = Z[p].copy()
+
+        def rhs(t, z, u):
+            F = float(emu.profile.evaluate(t))
+            d = cal.moment_Nmm(F) * dirp
+            Vp_lin = G_pa * (Crf @ z[:nrf] + Drf * u)
+            Vp = min(max(Vp_lin, -lim), lim)
+            dz = (A0 + F * A1) @ z + Bd * d
+            dz[:nrf] += m.rf.B[:, 0] * u
+            # the linear system has V_p = G_pa (...) built in: replace it by the limited value
+            dz[v] += m.b_u * (Vp - Vp_lin) + m.b_u * G_pa * Drf * u
+            dz[nrf + 2 * n:] += sg_b * m.r_u * (Vp - Vp_lin) + sg_b * m.r_u * G_pa * Drf * u
+            return dz
+
+        for k, u in enumerate(u_seq[:, p]):
+            y[k, p] = m.sg.C[0] @ z[nrf + 2 * n:]
+            q[k, p] = m.c_mid @ z[nrf:nrf + n]
+            sol = solve_ivp(rhs, (k * T, (k + 1) * T), z, method="DOP853", rtol=rtol, atol=atol, args=(float(u),))
+            z = sol.y[:, -1]
+    return y, q

@@ -207,6 +207,13 @@ def print_summary(summary: dict[str, Any]) -> None:
                   f"{summary['table2']['paper_peak_ratio']:.3f}")
     con = Console()
     con.print(t)
+    for name, run in summary["runs"].items():
+        lc = run.get("linear_closed_loop")
+        if lc:
+            worst = max(lc, key=lambda r: r["radius"])
+            verdict = "stable" if worst["radius"] < 1.0 else f"UNSTABLE (dominant {worst['frequency_hz']:.0f} Hz)"
+            con.print(f"{name}: linear closed loop with the truth plant, largest spectral radius "
+                      f"{worst['radius']:.4f} at {worst['F_x_N']:.0f} N: {verdict}")
     if "wall_time_s" in summary:
         con.print(f"wall time {summary['wall_time_s']:.0f} s; output in {summary['out']}")
 

@@ -59,6 +59,9 @@ SPIN_NS = 30_000
 #: change by ~T^2 K_g,m ~ 1e-5 per N, so linear interpolation over 2 N errs by ~1e-10 (checked against
 #: expm at mid-grid in tests/test_hil_emulator.py)
 F_TABLE_STEP_N = 2.0
+#: real time: SCHED_FIFO priority of the emulator's pacing thread and of its libzmq I/O thread (below
+#: the pacer of the benchmarks, 70, and above the controller loop's default, 50)
+REALTIME_FIFO_PRIORITY = 60
 #: writer poll period, s
 WRITER_POLL_S = 0.05
 
@@ -248,8 +251,14 @@ class Emulator:
         sock.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
         ctl = self.ctl
         err: list[BaseException] = []
+        hygiene: dict[str, Any] = {}
 
         def body() -> None:
+            if realtime:  # own clock: SCHED_FIFO for the pacing thread when permitted (refusals recorded)
+                from rt_core.rt_hygiene import apply_rt_hygiene
+
+                hygiene["emulator_thread"] = apply_rt_hygiene(fifo_priority=REALTIME_FIFO_PRIORITY,
+                                                              lock_memory=False).as_dict()
             try:
                 K.serve_loop(sock.underlying, int(realtime), self.mdl, Z, code, par, tt, tF,
                              int(self.config.plant.seed), n_max, float(q_stop_mm), int(round(sat_hold_s * self.f_s)),
@@ -280,7 +289,8 @@ class Emulator:
                     "overruns": int(ctl[K.K_OVERRUNS]), "send_failures": int(ctl[K.K_SEND_FAIL]),
                     "lost_rows": int(ctl[K.K_LOST]), "bad_frames": int(ctl[K.K_BAD])}
         return EmulatorResult(reason=K.REASON_NAMES[int(ctl[K.K_REASON])], rows=int(ctl[K.K_ROWS]),
-                              counters=counters, wall_s=time.monotonic() - t_wall)
+                              counters=counters, wall_s=time.monotonic() - t_wall,
+                              extra={"hygiene": hygiene} if hygiene else {})
 
     def _drain(self, fbuf: NDArray, ibuf: NDArray, recorder: Any) -> None:
         ctl = self.ctl
@@ -431,6 +441,10 @@ def emulator_main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     warm_up(emu)  # the first frame must not wait for numba
     ctx = zmq.Context()
+    if args.mode == "realtime":
+        from rt_core.rt_hygiene import set_context_thread_priority
+
+        set_context_thread_priority(ctx, REALTIME_FIFO_PRIORITY)  # before any socket
     sock = ctx.socket(zmq.PAIR)
     sock.setsockopt(zmq.LINGER, 0)
     try:

@@ -52,6 +52,10 @@ SAT_HOLD_S = 0.1
 TABLE2_BEFORE_S = (0.1, 0.27)
 TABLE2_PEAK_S = (0.27, 1.0)
 TABLE2_AFTER_S = (1.5, 2.5)
+#: loads of the linear closed-loop check reported beside each active run, N
+LINEAR_CHECK_LOADS_N = (337.0, 1000.0, 1500.0, 2050.0, 2600.0, 3325.0, 3950.0)
+#: real time: SCHED_FIFO priority of this process's libzmq I/O thread (the benchmarks' choice)
+REALTIME_IO_FIFO_PRIORITY = 55
 #: the longest a run may take before it is abandoned (wall clock), s
 RUN_TIMEOUT_S = 1800.0
 #: bound on waiting for the emulator process to announce readiness (compiles first), s
@@ -117,6 +121,7 @@ class RunOutcome:
     loop: dict[str, Any]
     wall_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    linear_check: list[dict] | None = None
 
 
 def _beamctl_version() -> str:
@@ -191,6 +196,10 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
     cfg = LoopConfig(impl="compiled", wait=WaitStrategy.BLOCK, lock_memory=False,
                      fifo_priority=50 if spec.realtime else None, recv_timeout_ms=20)
     ctx = zmq.Context()
+    if spec.realtime:
+        from rt_core.rt_hygiene import set_context_thread_priority
+
+        set_context_thread_priority(ctx, REALTIME_IO_FIFO_PRIORITY)  # before any socket
     csock = ctx.socket(zmq.PAIR)
     csock.setsockopt(zmq.LINGER, 0)
     loop = ControllerLoop(ctrl, csock, config=cfg)
@@ -259,8 +268,21 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
             for f in Path(tmpdir).iterdir():
                 f.unlink()
             os.rmdir(tmpdir)
-    return RunOutcome(spec=spec, path=spec.h5, emulator=emu_info, loop=loop.stats.snapshot(),
-                      wall_s=time.monotonic() - t0)
+    outcome = RunOutcome(spec=spec, path=spec.h5, emulator=emu_info, loop=loop.stats.snapshot(),
+                         wall_s=time.monotonic() - t0)
+    if spec.mode == "active":
+        outcome.linear_check = linear_check(spec, config)
+    return outcome
+
+
+def linear_check(spec: RunSpec, config) -> list[dict]:
+    """Closed-loop spectral radius of truth plant and controller at frozen loads (see hil._linear)."""
+    from hil._linear import closed_loop_radius
+    from hil.truth import build_truth_model
+    from rt_core.artifact import ControllerArtifact
+
+    art = ControllerArtifact.load(spec.controller or default_controller_path())
+    return closed_loop_radius(build_truth_model(config), art, list(LINEAR_CHECK_LOADS_N))
 
 
 def _start_inproc(ctx, spec: RunSpec, config, profile: str, attrs: dict, mode: str, q_stop: float,
@@ -392,6 +414,8 @@ def summarise(outcomes: list[RunOutcome]) -> dict[str, Any]:
                                                                      "saturated", "fx_clamped", "lat_p50_us",
                                                                      "lat_p99_us", "comp_p50_us")},
                                   **o.metrics}
+        if o.linear_check is not None:
+            s["runs"][o.spec.name]["linear_closed_loop"] = o.linear_check
     if any(e == "ramp" for e, _ in by):
         p, a = by.get(("ramp", "passive")), by.get(("ramp", "active"))
         Fp = p.metrics["F_x_stop_N"] if p else None

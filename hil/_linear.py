@@ -1,0 +1,52 @@
+"""Linear check of a controller against the truth plant: closed-loop spectral radius at frozen loads.
+
+Without the voltage limit and with F_x frozen, the sampled truth plant (exact discretisation, the
+1.5-sample effective delay of the emulator: u_k held over [t_k+1, t_k+2)) and the discrete
+controller of the artifact form one linear system. Its spectral radius below 1 means the lock-step
+emulation is stable at that load; above 1, the frequency of the dominant eigenvalue says which
+mode escapes (e.g. spillover of the third bending mode, which the one-mode design model lacks).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.emulator import _discretise
+from hil.truth import TruthModel
+
+__all__ = ["closed_loop_radius"]
+
+
+def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dict]:
+    """Spectral radius and frequency (Hz) of the dominant closed-loop eigenvalue at each load (N)."""
+    T = 1.0 / model.params.f_s
+    Phi, Gu, _, _ = _discretise(model, np.asarray(loads_N, float), T)
+    nrf, n = model.rf.n, model.n_modes
+    nz = Phi.shape[1]
+    C = np.zeros(nz)
+    C[nrf + 2 * n:] = model.sg.C[0]
+    out = []
+    for i, F in enumerate(loads_N):
+        Ad, Bd, Cd, Dd = art.discrete_at(float(min(max(F, art.F_x_min), art.F_x_max)))  # the runtime clamps F_x
+        nc = Ad.shape[0]
+        N = 2 * nz + nc + 2
+        A = np.zeros((N, N))
+        Cy = np.zeros((2, 2 * nz))
+        for p in range(2):
+            s = slice(p * nz, (p + 1) * nz)
+            A[s, s] = Phi[i]
+            A[s, 2 * nz + nc + p] = Gu[i]  # the held output w_k = u_{k-1}
+            Cy[p, s] = C
+        c = slice(2 * nz, 2 * nz + nc)
+        w = slice(2 * nz + nc, N)
+        A[c, :2 * nz] = Bd @ Cy
+        A[c, c] = Ad
+        A[w, :2 * nz] = Dd @ Cy
+        A[w, c] = Cd
+        ev = np.linalg.eigvals(A)
+        k = int(np.argmax(np.abs(ev)))
+        out.append({"F_x_N": float(F), "radius": float(abs(ev[k])),
+                    "frequency_hz": float(abs(np.angle(ev[k])) / (2 * math.pi * T))})
+    return out

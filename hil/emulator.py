@@ -55,10 +55,10 @@ HANDSHAKE_SETTLE_S = 0.05
 RECV_POLL_MS = 50
 #: real time: sleep until this long before a tick, then spin, ns (as the benchmark pacer)
 SPIN_NS = 30_000
-#: grid step of the tabulated exact discretisation, N. The transition matrices are analytic in F_x and
-#: change by ~T^2 K_g,m ~ 1e-5 per N, so linear interpolation over 2 N errs by ~1e-10 (checked against
-#: expm at mid-grid in tests/test_hil_emulator.py)
-F_TABLE_STEP_N = 2.0
+#: grid step of the tabulated exact discretisation, N. The transition matrices are analytic in F_x;
+#: linear interpolation over 5 N errs by ~1.5e-8 of the largest entry at mid-grid (6e-8 over 10 N,
+#: quadratic in the step; checked against expm in tests/test_hil_emulator.py), far below the y noise
+F_TABLE_STEP_N = 5.0
 #: real time: SCHED_FIFO priority of the emulator's pacing thread and of its libzmq I/O thread (below
 #: the pacer of the benchmarks, 70, and above the controller loop's default, 50)
 REALTIME_FIFO_PRIORITY = 60

@@ -56,6 +56,10 @@ TABLE2_AFTER_S = (1.5, 2.5)
 LINEAR_CHECK_LOADS_N = (337.0, 1000.0, 1500.0, 2050.0, 2600.0, 3325.0, 3950.0)
 #: real time: SCHED_FIFO priority of this process's libzmq I/O thread (the benchmarks' choice)
 REALTIME_IO_FIFO_PRIORITY = 55
+#: the emulator process's start-up builds ~1000 small matrix exponentials; multi-threaded BLAS on
+#: these 27x27 products is 15-40x slower than one thread on a loaded 2-core machine (measured 0.23 s
+#: against 3.5-10 s), and the emulator needs no BLAS threads afterwards
+SINGLE_THREAD_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: the longest a run may take before it is abandoned (wall clock), s
 RUN_TIMEOUT_S = 1800.0
 #: bound on waiting for the emulator process to announce readiness (compiles first), s
@@ -229,7 +233,8 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
             if spec.duration_s is not None:
                 cmd += ["--duration", str(spec.duration_s)]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    start_new_session=True)  # SIGINT reaches it through us, once
+                                    start_new_session=True,  # SIGINT reaches it through us, once
+                                    env={**os.environ, **SINGLE_THREAD_BLAS})
             loop.prepare()  # compiles while the emulator compiles
             ready = _read_event(proc, "ready", READY_TIMEOUT_S)
             endpoint = ready["endpoint"]

@@ -20,7 +20,8 @@ from synthesis.params import ParameterError
 
 #: exact path, load on a table node: only round-off (measured 1e-12)
 TOL_EXACT_REL = 1e-9
-#: exact path between table nodes: linear interpolation of the transition matrices (measured 1e-8)
+#: exact path between table nodes: linear interpolation of the transition matrices (measured 4e-8 at 1 N
+#: from a node of the 5 N grid)
 TOL_INTERP_REL = 1e-7
 #: fastest load change of the experiments (the step, ~57 kN/s): F_x frozen at each sample's midpoint
 #: on the exact path, RK4 sub-steps on the voltage-limited path; measured 5e-5 (linear) and 2.3e-4
@@ -71,7 +72,7 @@ def test_table_interpolation_against_expm_at_mid_grid():
     Phi = _discretise(m, F, 2e-4)[0]
     lin = 0.5 * (Phi[0] + Phi[1])
     assert np.max(np.abs(lin - Phi[2])) <= 1e-7 * np.max(np.abs(Phi[2]))
-    A = plane_system(m, 2501.0)[0]
+    A = plane_system(m, float(F[2]))[0]
     assert np.allclose(scipy.linalg.expm(A * 2e-4), Phi[2], rtol=1e-10, atol=1e-10 * np.abs(Phi[2]).max())
 
 

@@ -15,7 +15,7 @@ import pytest
 import zmq
 
 from hil.cli import main as beamctl
-from hil.experiments import RunSpec, passive_artifact, run_one
+from hil.experiments import SINGLE_THREAD_BLAS, RunSpec, passive_artifact, run_one
 from hil.recording import DATASETS, read_run
 from rt_core.artifact import random_artifact
 
@@ -42,7 +42,7 @@ def _plant_data(path: Path) -> dict:
 
 def test_lockstep_is_reproducible_and_identical_over_transports(tmp_path, controller):
     runs = {}
-    for name, transport in (("ipc", "ipc"), ("ipc_again", "ipc"), ("tcp", "tcp"), ("inproc", "inproc")):
+    for name, transport in (("ipc", "ipc"), ("tcp", "tcp"), ("inproc", "inproc"), ("inproc_again", "inproc")):
         spec = RunSpec("step", "active", tmp_path / name, transport=transport, controller=controller,
                        duration_s=SHORT_S)
         o = run_one(spec)
@@ -104,7 +104,8 @@ def test_killed_emulator_leaves_a_readable_file(tmp_path):
     rec = tmp_path / "killed.h5"
     ep = f"ipc://{tmp_path}/emu"
     proc = subprocess.Popen([sys.executable, "-m", "hil.emulator", "--bind", ep, "--profile", "ramp",
-                             "--record", str(rec)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--record", str(rec)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **SINGLE_THREAD_BLAS})
     ctx = zmq.Context()
     sock = ctx.socket(zmq.PAIR)
     sock.setsockopt(zmq.LINGER, 0)

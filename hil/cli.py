@@ -15,8 +15,7 @@ from typing import Sequence
 __all__ = ["main", "build_parser", "CLIError"]
 
 
-class CLIError(Exception):
-    """A user-facing error: printed as ``beamctl <cmd>: error: ...`` with exit status 2."""
+from synthesis.commands import UsageError as CLIError  # noqa: E402  (one error type for every subcommand)
 
 
 #: modules with an ``add_subcommands(subparsers)`` function, in help order

@@ -11,7 +11,7 @@ import json
 import sys
 from typing import Any
 
-__all__ = ["add_subcommands", "parse_loads", "print_json"]
+__all__ = ["add_subcommands", "parse_loads", "print_json", "UsageError"]
 
 
 def parse_loads(text: str) -> list[float]:
@@ -25,9 +25,19 @@ def parse_loads(text: str) -> list[float]:
     return loads
 
 
+def _finite_or_none(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
 def print_json(obj: Any) -> None:
-    """Print one JSON object on stdout (NaN is not JSON: refuse it)."""
-    json.dump(obj, sys.stdout, indent=2, allow_nan=False)
+    """Print one JSON object on stdout; NaN and inf (not JSON) become null."""
+    json.dump(_finite_or_none(obj), sys.stdout, indent=2, allow_nan=False)
     sys.stdout.write("\n")
 
 
@@ -77,6 +87,144 @@ def _cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+
+
+# --------------------------------------------------------------------------- synthesize / verify
+def _progress():
+    """A rich progress bar on stderr and a callback ``(message, fraction)`` feeding it."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=True)
+    task = prog.add_task("starting", total=1.0)
+
+    def update(msg: str, frac: float) -> None:
+        prog.update(task, description=msg, completed=frac)
+
+    return prog, update
+
+
+def _add_synthesize(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synthesize", help="polytopic gain-scheduled H-inf synthesis; writes the controller artifact",
+                       description="Synthesise the gain-scheduled H-infinity controller of the paper (section 4) "
+                                   "as LMIs in cvxpy, discretise it for f_s, and write one .npz artifact.")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file with a [weights] table (default: paper)")
+    p.add_argument("--out", metavar="PATH", default="controller.npz", help="artifact path (default controller.npz)")
+    p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel", help="conic solver (default clarabel)")
+    p.add_argument("--channels", type=int, choices=[1, 2], default=1,
+                   help="1: synthesise one channel and assemble y/z (default); 2: the full 2x2 problem")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_synthesize)
+
+
+def _cmd_synthesize(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from synthesis.export import build_artifact
+    from synthesis.gainsched import SynthesisError, SynthesisOptions, synthesize
+    from synthesis.params import load_params
+
+    design = load_params(args.params)
+    out = Path(args.out)
+    if out.exists() and out.is_dir():
+        raise _cli_error(f"--out {str(out)!r} is a directory; give a file path ending in .npz")
+    prog, update = _progress()
+    try:
+        with prog:
+            result = synthesize(design, n_channels=args.channels, options=SynthesisOptions(solver=args.solver),
+                                progress=update)
+    except SynthesisError as exc:
+        print(f"beamctl synthesize: synthesis failed: {exc}", file=sys.stderr)
+        return 1
+    art, _ = build_artifact(result, design, extra_meta={"params_file": args.params})
+    path = art.save(out)
+    summary = {"gamma": result.gamma, "gamma_bisection": result.gamma_bisection, "solver": result.solver,
+               "status": result.status, "seconds": result.seconds["total"], "order": art.n_states,
+               "order_per_channel": result.order, "artifact": str(path), "cond_I_minus_XY": result.cond_I_minus_XY,
+               "u_limit_V": art.meta["u_limit_V"]}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"gamma = {result.gamma:.4g} (bisection {result.gamma_bisection:.4g}, {result.solver}, "
+              f"{result.status}), {art.n_states} controller states, {result.seconds['total']:.1f} s -> {path}")
+    return 0
+
+
+class UsageError(ValueError):
+    """A user-facing error of a subcommand: ``beamctl`` prints it and exits with status 2."""
+
+
+def _cli_error(msg: str) -> Exception:
+    return UsageError(msg)
+
+
+def _add_verify(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("verify", help="check an artifact against the unreduced plant without trusting the LMIs",
+                       description="Independent checks of a controller artifact: frozen H-inf norms on a load grid, "
+                                   "continuous and discrete stability, LTI vertex bounds, the quadratic certificate "
+                                   "of eq. 51, discretisation mismatch, controller poles. Exit 1 if a check fails.")
+    p.add_argument("artifact", help="controller artifact (.npz)")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the paper's values)")
+    p.add_argument("--loads", type=int, default=60, metavar="N", help="number of loads on the grid (default 60, >= 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="DIR", help="write Fig. 7 (fig7_disturbance_response.png) into DIR")
+    p.set_defaults(func=_cmd_verify)
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rt_core.artifact import ArtifactError, ControllerArtifact
+    from synthesis.params import load_params
+    from synthesis.verify import figure7, verify_artifact
+
+    design = load_params(args.params)
+    if args.loads < 2:
+        raise _cli_error(f"--loads must be >= 2, got {args.loads}")
+    try:
+        art = ControllerArtifact.load(args.artifact)
+    except (ArtifactError, OSError) as exc:
+        raise _cli_error(f"cannot use artifact {args.artifact!r}: {exc}")
+    prog, update = _progress()
+    with prog:
+        report = verify_artifact(art, design, n_loads=args.loads, progress=update)
+    if args.plot:
+        d = Path(args.plot)
+        d.mkdir(parents=True, exist_ok=True)
+        figure7(art, design, d / "fig7_disturbance_response.png")
+        report["figures"] = [str(d / "fig7_disturbance_response.png")]
+    if args.json:
+        print_json({k: v for k, v in report.items()})
+    else:
+        _print_verify_table(report)
+    return 0 if report["passed"] else 1
+
+
+def _print_verify_table(r: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"verification ({r['n_loads']} loads, {r['checked_as']})")
+    t.add_column("check")
+    t.add_column("value", justify="right")
+    t.add_column("pass")
+    ok = lambda b: "[green]yes[/]" if b else "[red]NO[/]"  # noqa: E731
+    t.add_row("gamma (design)", f"{r['gamma']:.4g}", "")
+    t.add_row("max frozen H-inf norm", f"{r['max_frozen_hinf']:.4g}", ok(r["max_frozen_hinf"] <= r["gamma"] * 1.001))
+    t.add_row("stable, continuous", "", ok(r["stable_continuous"]))
+    t.add_row("stable, discrete (ZOH + 1 sample)", f"rho = {r['discrete_spectral_radius_max']:.4f}",
+              ok(r["stable_discrete"]))
+    t.add_row("quadratic certificate (eq. 51)", f"at {r['certificate']['gamma']:.4g}", ok(r["quadratic_certificate"]))
+    t.add_row("LTI vertex gammas (hinfsyn)", ", ".join(f"{g:.4g}" for g in r["lti_vertex_gamma"]), "")
+    t.add_row("conservatism gamma / max LTI", f"{r['conservatism']:.3g}", "")
+    t.add_row(f"discretisation mismatch < {r['discretization_f_max_hz']:.0f} Hz", f"{r['discretization_mismatch']:.3g}", "")
+    t.add_row("controller poles, max |s| / 2 pi", f"{r['controller_poles_max_hz']:.0f} Hz", "")
+    Console().print(t)
+
+
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
     """Register the offline subcommands."""
     _add_model(sub)
+    _add_synthesize(sub)
+    _add_verify(sub)

@@ -127,6 +127,9 @@ class ModelParams:
     F_x_max: float = _p(5000.0, "N", 0.0, lo_open=True, doc="upper vertex of the axial load range")
     # --- electrical components (section 3.3) ---
     G_pa: float = _p(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")
+    V_p_limit_V: float = _p(75.0, "V", 0.0, lo_open=True,
+                            doc="actuator voltage limit +-V_p at the stacks (not given in the paper: our choice, "
+                                "P-887 stacks run -30..+120 V, a symmetric swing around a +45 V bias)")
     G_sg: float = _p(2.0e4, "V/1", 0.0, lo_open=True, doc="strain gauge amplifier gain (V per unit strain)")
     rf_order: int = _p(6, "", 1, 12, integer=True, doc="order of the elliptic reconstruction filter")
     rf_cutoff_hz: float = _p(2200.0, "Hz", 0.0, lo_open=True, doc="reconstruction filter cut-off (passband edge)")

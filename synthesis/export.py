@@ -1,0 +1,120 @@
+"""From a :class:`~synthesis.gainsched.SynthesisResult` to the controller artifact (docs/artifact.md).
+
+Steps: assemble the 2x2 block-diagonal controller from the one-channel result (y and z
+are identical and decoupled, eq. 26), rescale its states with one diagonal similarity
+for both vertices (numerical hygiene for the runtime; the transfer function and the
+affine structure are unchanged), discretise (``synthesis.discretize``), compute the
+anti-windup gain and write the artifact through ``rt_core.artifact``, the one module that
+owns the format.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from rt_core.artifact import FORMAT_VERSION, ControllerArtifact
+from synthesis.discretize import DiscreteAffine, affine_through, anti_windup_gain, discretize_vertices
+from synthesis.gainsched import SynthesisResult
+from synthesis.lmi import VertexController
+from synthesis.params import DesignParams
+
+__all__ = ["two_channel", "build_artifact", "DEFAULT_ARTIFACT", "vertex_matrices"]
+
+#: The shipped controller for the paper's parameters (``beamctl synthesize`` reproduces it).
+DEFAULT_ARTIFACT = Path(__file__).resolve().parent.parent / "rt_core" / "data" / "controller_default.npz"
+
+
+def _block_diag2(M: NDArray) -> NDArray:
+    return scipy.linalg.block_diag(M, M)
+
+
+def two_channel(result: SynthesisResult) -> list[VertexController]:
+    """The y/z block-diagonal 2x2 controller at both vertices (identity for a 2-channel result)."""
+    if result.n_channels == 2:
+        return list(result.controllers)
+    return [VertexController(A=_block_diag2(k.A), B=_block_diag2(k.B), C=_block_diag2(k.C), D=_block_diag2(k.D),
+                             status=k.status, norm_A=k.norm_A, residual=k.residual, seconds=k.seconds)
+            for k in result.controllers]
+
+
+def vertex_matrices(ks: list[VertexController]) -> list[tuple[NDArray, NDArray, NDArray, NDArray]]:
+    """Plain (A, B, C, D) tuples of vertex controllers."""
+    return [(k.A, k.B, k.C, k.D) for k in ks]
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj
+
+
+def build_artifact(result: SynthesisResult, design: DesignParams, *, f_prewarp_hz: float | None = None,
+                   extra_meta: dict | None = None) -> tuple[ControllerArtifact, DiscreteAffine]:
+    """The artifact for a synthesis result (two channels, continuous + discrete + anti-windup).
+
+    The runtime output limit is ``V_p_limit_V / G_pa`` (V at the real-time output).
+    """
+    p = design.model
+    # Controller states stay in the reconstruction's coordinates (R = S diagonal): the
+    # recorded closed-loop Lyapunov matrix below refers to them.
+    ks = vertex_matrices(two_channel(result))
+    F = (result.F_x_min, result.F_x_max)
+    cont = [affine_through(F[0], a, F[1], b) for a, b in zip(ks[0], ks[1])]
+    disc = discretize_vertices(ks, F, p.T_s, f_prewarp_hz)
+    Lw = []
+    for Fv in F:
+        Ad, _, Cd, _ = disc.at(Fv)
+        Lw.append(anti_windup_gain(Ad, Cd))
+    Lw_e, Lw_g = affine_through(F[0], Lw[0], F[1], Lw[1])
+    try:
+        version = metadata.version("beamctl")
+    except metadata.PackageNotFoundError:  # running from a source tree
+        version = "unknown"
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "beamctl_version": version,
+        "u_limit_V": p.V_p_limit_V / p.G_pa,
+        "convention": "u = K(F_x) y; y = [y_y, y_z] strain-amplifier voltages in V; u = [u_y, u_z] real-time "
+                      "outputs in V before the reconstruction filter and the x G_pa amplifier; F_x in N",
+        "discretization": disc.method,
+        "anti_windup": "x+ = Ad x + Bd y + Lw (u_applied - u); Lw = dual discrete LQR gain (Q = I, R = I) at each "
+                       "vertex, interpolated affinely",
+        "synthesis": _jsonable(result.summary()),
+        "params": _jsonable(design.model.to_dict()),
+        "weights": _jsonable(design.weights.to_dict()),
+        "solver": result.solver,
+        "status": result.status,
+        "timings_s": _jsonable(result.seconds),
+        # Preconditioning data for `beamctl verify` (one channel, design coordinates): the
+        # projection of the scaled plant state on the design model and the closed-loop
+        # Lyapunov matrix of the synthesis. verify re-checks eq. 51 with it by eigenvalues and
+        # uses it only as coordinates for a fresh analysis LMI.
+        "design_model": {"W": result.projection["W"].tolist(), "V": result.projection["V"].tolist(),
+                         "omega_0": result.projection["omega_0"], "y_scale": result.projection["y_scale"],
+                         "X_cl": result.projection["X_cl"].tolist()},
+    }
+    if extra_meta:
+        meta.update(_jsonable(extra_meta))
+    json.dumps(meta)  # fail here, not at save time, if something is not JSON
+    art = ControllerArtifact(
+        A_e=cont[0][0], A_g=cont[0][1], B_e=cont[1][0], B_g=cont[1][1],
+        C_e=cont[2][0], C_g=cont[2][1], D_e=cont[3][0], D_g=cont[3][1],
+        Ad_e=disc.Ad_e, Ad_g=disc.Ad_g, Bd_e=disc.Bd_e, Bd_g=disc.Bd_g,
+        Cd_e=disc.Cd_e, Cd_g=disc.Cd_g, Dd_e=disc.Dd_e, Dd_g=disc.Dd_g,
+        Ts=float(p.T_s), F_x_min=float(result.F_x_min), F_x_max=float(result.F_x_max), gamma=float(result.gamma),
+        meta=meta, Lw_e=Lw_e, Lw_g=Lw_g)
+    return art, disc

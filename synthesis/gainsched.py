@@ -1,0 +1,333 @@
+"""Polytopic gain-scheduled H-infinity synthesis of the paper's controller (section 4.3).
+
+The numerical route, in order (each step's reason in its comment):
+
+1. Weighted generalised plant at the two vertices F_x,min and F_x,max (``synthesis.genplant``).
+2. Frequency scaling s = omega_0 s~ (default omega_0 = 2 pi 400 rad/s, the weights' corner):
+   brings the filter poles (~1.4e4 rad/s) and the buckling mode to O(1); the H-inf norm
+   is invariant. Measurement scaling y~ = y / |W_n(inf)| so that D21 has unit norm.
+3. One common state coordinate system for both vertices: the balanced realisation of the
+   scaled plant at F_x,min (stable there), states with Hankel singular values below
+   ``hsv_rtol`` times the largest dropped. The same transformation at both vertices keeps
+   A(F_x) affine.
+4. Bisection on gamma over the feasibility problem :func:`synthesis.lmi.solve_rs`
+   (Clarabel answers fixed-gamma feasibility cleanly where minimising gamma ends
+   inaccurate). A solver failure counts as "not shown feasible".
+5. Back-off: gamma_design = ``backoff`` x gamma_bisection, solved again in the coordinates
+   that balance the bisection's R and S against each other, with ``R S >= alpha^2`` and
+   ``R, S <= beta``: this keeps I - X Y well conditioned for the reconstruction.
+6. Vertex controllers from :func:`synthesis.lmi.reconstruct_vertex` with common X, Y, M, N,
+   so that K(F_x) is their affine interpolation (eq. 48).
+7. Back to physical units: u (V) = K(F_x, s) y (V), time in s.
+
+Every accepted LMI solution is re-checked with numpy eigenvalues; ``beamctl verify``
+then checks the result against the unreduced plant without trusting any of this.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
+from synthesis.lmi import SolverChoice, VertexController, reconstruct_vertex, rs_balancing, solve_rs
+from synthesis.params import DesignParams
+
+__all__ = ["SynthesisOptions", "SynthesisResult", "SynthesisError", "synthesize", "design_coordinates",
+           "balanced_truncation_transform"]
+
+
+class SynthesisError(RuntimeError):
+    """The synthesis could not produce a controller (infeasible up to the bound, or a numerical failure)."""
+
+
+@dataclass(frozen=True)
+class SynthesisOptions:
+    """Numerical settings of :func:`synthesize` (defaults are the ones the shipped controller uses)."""
+
+    solver: str = "clarabel"
+    eps: float = 1e-6            # margin on strict LMIs (solver tolerances are 1e-8)
+    omega_0: float = 2 * math.pi * 400.0   # rad/s, frequency scaling
+    hsv_rtol: float = 1e-5       # drop states with Hankel singular value < hsv_rtol * largest
+    gamma_start: float = 1.0     # first gamma tried by the bracketing search
+    gamma_rtol: float = 0.01     # bisection stops when hi/lo < 1 + gamma_rtol
+    max_bisections: int = 30     # definite bound on the number of feasibility solves in bisection
+    backoff: float = 1.5         # gamma_design = backoff * gamma_bisection
+    alpha: float = 1.2           # R S >= alpha^2 I at the design gamma
+    beta_max: float = 1e6        # bound on R, S during bisection (balanced coordinates)
+    beta_interior: tuple[float, ...] = (1e4, 1e5, 1e6)  # bounds tried for the interior solution
+    beta_design: tuple[float, ...] = (1e3, 3e3, 1e4, 3e4, 1e5, 1e6)  # bounds tried, in order, with alpha
+
+    def __post_init__(self) -> None:
+        if self.backoff < 1.0:
+            raise ValueError(f"backoff must be >= 1, got {self.backoff}")
+        if self.alpha < 1.0:
+            raise ValueError(f"alpha must be >= 1, got {self.alpha}")
+        if not 0 < self.hsv_rtol < 1:
+            raise ValueError(f"hsv_rtol must be in (0, 1), got {self.hsv_rtol}")
+        SolverChoice(self.solver, self.eps)  # validates solver name and eps
+
+
+@dataclass
+class SynthesisResult:
+    """What :func:`synthesize` found. Controller matrices are per vertex, physical units (s, V).
+
+    ``controllers[0]`` is K at F_x_min, ``controllers[1]`` at F_x_max; K(F_x) is their affine
+    interpolation. ``gamma`` is the certified design level (LMI at the back-off),
+    ``gamma_bisection`` the smallest level shown feasible, ``gamma_infeasible`` the largest
+    shown (or left) infeasible during bisection (a lower bound of the quadratic optimum
+    for this reduced plant, up to solver accuracy).
+    """
+
+    gamma: float
+    gamma_bisection: float
+    gamma_infeasible: float
+    solver: str
+    status: str
+    n_channels: int
+    F_x_min: float
+    F_x_max: float
+    controllers: list[VertexController]
+    plant_order: int
+    design_order: int
+    hankel_singular_values: list[float]
+    cond_I_minus_XY: float
+    sigma_RS: tuple[float, float]
+    projection: dict  # W (k x n), V (n x k): design state x_d = W x_s, x_s ~ V x_d (x_s: scaled plant state), omega_0, y_scale, X_cl
+    beta_used: float
+    seconds: dict[str, float] = field(default_factory=dict)
+    bisection: list[dict] = field(default_factory=list)
+    options: SynthesisOptions = field(default_factory=SynthesisOptions)
+
+    @property
+    def order(self) -> int:
+        """Number of controller states."""
+        return self.controllers[0].A.shape[0]
+
+    def affine(self) -> dict[str, NDArray[np.float64]]:
+        """Eq. 48 matrices: ``A_e, A_g, ..., D_g`` with ``A_c(F_x) = A_e + F_x A_g`` (physical units)."""
+        k0, k1 = self.controllers
+        dF = self.F_x_max - self.F_x_min
+        out = {}
+        for name in "ABCD":
+            m0, m1 = getattr(k0, name), getattr(k1, name)
+            g = (m1 - m0) / dF
+            out[f"{name}_e"] = m0 - self.F_x_min * g
+            out[f"{name}_g"] = g
+        return out
+
+    def summary(self) -> dict:
+        """JSON-ready summary (no matrices)."""
+        return {"gamma": self.gamma, "gamma_bisection": self.gamma_bisection,
+                "gamma_infeasible": self.gamma_infeasible, "solver": self.solver, "status": self.status,
+                "n_channels": self.n_channels, "order": self.order, "plant_order": self.plant_order,
+                "design_order": self.design_order, "cond_I_minus_XY": self.cond_I_minus_XY,
+                "sigma_RS": list(self.sigma_RS), "beta_used": self.beta_used,
+                "controller_norm_A": [k.norm_A for k in self.controllers],
+                "residuals": {"vertex_brl": [k.residual for k in self.controllers]},
+                "seconds": dict(self.seconds), "bisection": list(self.bisection), "options": asdict(self.options)}
+
+
+def balanced_truncation_transform(v: Vertex) -> tuple[NDArray, NDArray]:
+    """Balancing similarity of a stable vertex from its gramians over all inputs and outputs.
+
+    Square-root method (Laub, Heath, Paige & Ward, IEEE TAC 32, 1987). Returns (T, hsv)
+    with x = T x_bal; the balanced states are ordered by decreasing Hankel singular value.
+    """
+    if np.linalg.eigvals(v.A).real.max() >= 0:
+        raise SynthesisError("the balancing vertex must be stable (use F_x_min below the critical load)")
+    B = np.hstack([v.B1, v.B2])
+    C = np.vstack([v.C1, v.C2])
+    Wc = scipy.linalg.solve_continuous_lyapunov(v.A, -B @ B.T)
+    Wo = scipy.linalg.solve_continuous_lyapunov(v.A.T, -C.T @ C)
+    Lc = np.linalg.cholesky((Wc + Wc.T) / 2)
+    Lo = np.linalg.cholesky((Wo + Wo.T) / 2)
+    U, hsv, Vt = np.linalg.svd(Lo.T @ Lc)
+    return Lc @ Vt.T @ np.diag(hsv ** -0.5), hsv
+
+
+def design_coordinates(gp: GeneralizedPlant, options: SynthesisOptions) -> tuple[list[Vertex], dict]:
+    """Scaled, balanced, truncated vertices for the LMIs, and the data to map the controller back."""
+    y_scale = float(np.abs(gp.D21).max())  # |W_n(inf)|: unit-norm D21 in scaled units
+    # Balance before the measurement scaling: balancing with C2 / y_scale under-weights the
+    # measured output and gave Lyapunov variables ~100x more spread (cond(I - XY) ~1e12 vs ~1e7).
+    T, hsv = balanced_truncation_transform(gp.at(gp.F_x_min).scaled(options.omega_0, 1.0))
+    keep = int(np.sum(hsv > options.hsv_rtol * hsv[0]))
+    design = [v.scaled(options.omega_0, y_scale).transformed(T, keep) for v in gp.vertices()]
+    Ti = np.linalg.inv(T)
+    return design, {"y_scale": y_scale, "hsv": hsv, "keep": keep, "W": Ti[:keep, :], "V": T[:, :keep]}
+
+
+def _to_physical(k: VertexController, omega_0: float, y_scale: float) -> VertexController:
+    """Undo s = omega_0 s~ and y~ = y / y_scale: K(s) = K~(s / omega_0) / y_scale."""
+    r = math.sqrt(omega_0)
+    return VertexController(A=k.A * omega_0, B=k.B * r / y_scale, C=k.C * r, D=k.D / y_scale,
+                            status=k.status, norm_A=k.norm_A * omega_0, residual=k.residual, seconds=k.seconds)
+
+
+def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDArray[np.float64]:
+    """The closed-loop Lyapunov matrix of the change of variables: X_cl Pi_1 = Pi_2 (Scherer et al. 1997).
+
+    Pi_1 = [[Y, I], [M', 0]], Pi_2 = [[I, X], [0, N']] for the factorisation M N' = I - X Y
+    used by :func:`synthesis.lmi.reconstruct_vertex`; states ordered [plant, controller].
+    """
+    k = X.shape[0]
+    I, Z = np.eye(k), np.zeros((k, k))
+    Pi1 = np.block([[Y, I], [M.T, Z]])
+    Pi2 = np.block([[I, X], [Z, N.T]])
+    X_cl = np.linalg.solve(Pi1.T, Pi2.T).T
+    return (X_cl + X_cl.T) / 2
+
+
+def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisOptions = SynthesisOptions(),
+               progress: Callable[[str, float], None] | None = None) -> SynthesisResult:
+    """Gain-scheduled H-inf synthesis at the two load vertices (paper section 4.3).
+
+    Parameters
+    ----------
+    design
+        Model and weight parameters.
+    n_channels
+        1: synthesise the y channel (the z channel is identical; assemble with
+        :func:`synthesis.export.two_channel`). 2: the full 2x2 problem.
+    options
+        Numerical settings, see :class:`SynthesisOptions`.
+    progress
+        Called as ``progress(message, fraction_done)``.
+
+    Raises
+    ------
+    SynthesisError
+        No feasible gamma up to 1e6, or the design-level problem failed at every bound tried.
+    """
+    say = progress or (lambda msg, frac: None)
+    solver = SolverChoice(options.solver, options.eps)
+    t_all = time.perf_counter()
+    seconds: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    gp = build_generalized_plant(design, n_channels)
+    verts, coords = design_coordinates(gp, options)
+    seconds["model"] = time.perf_counter() - t0
+    say(f"generalised plant: {gp.order} states, {coords['keep']} kept for synthesis", 0.05)
+
+    # --- bracket and bisect gamma on the feasibility problem ---
+    t0 = time.perf_counter()
+    log: list[dict] = []
+
+    def attempt(g: float):
+        sol = solve_rs(verts, g, beta_max=options.beta_max, solver=solver)
+        log.append({"gamma": g, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds})
+        return sol
+
+    g = options.gamma_start
+    best = attempt(g)
+    lo, hi = 0.0, math.inf
+    n_solves = 1
+    if best.feasible:
+        hi = g
+        while n_solves < options.max_bisections:  # search down for an infeasible level
+            g /= 4.0
+            sol = attempt(g)
+            n_solves += 1
+            if not sol.feasible:
+                lo = g
+                break
+            hi, best = g, sol
+    else:
+        lo = g
+        while n_solves < options.max_bisections and g < 1e6:
+            g *= 4.0
+            sol = attempt(g)
+            n_solves += 1
+            say(f"bracketing: gamma {g:.4g} {'feasible' if sol.feasible else 'not feasible'}", 0.1)
+            if sol.feasible:
+                hi, best = g, sol
+                break
+            lo = g
+    if not math.isfinite(hi):
+        raise SynthesisError(f"no feasible gamma found up to {g:.3g} ({n_solves} solves); last status {log[-1]}")
+    while n_solves < options.max_bisections and lo > 0 and hi / lo > 1 + options.gamma_rtol:
+        mid = math.sqrt(lo * hi)
+        sol = attempt(mid)
+        n_solves += 1
+        if sol.feasible:
+            hi, best = mid, sol
+        else:
+            lo = mid
+        frac = 0.1 + 0.6 * min(1.0, n_solves / 12.0)
+        say(f"bisection: gamma in [{lo:.4g}, {hi:.4g}]", frac)
+    seconds["bisection"] = time.perf_counter() - t0
+
+    # --- back-off with conditioning constraints: R S >= alpha^2 I, R, S <= beta I ---
+    # First an interior solution at the design level (the bisection's last one sits on the
+    # boundary, where R and S are extreme), then, in the coordinates that balance its R and S
+    # against each other, the smallest beta on the list that admits R S >= alpha^2 I.
+    t0 = time.perf_counter()
+    gamma_d = options.backoff * hi
+    start = best
+    for beta in options.beta_interior:
+        interior = solve_rs(verts, gamma_d, beta_max=beta, solver=solver)
+        log.append({"gamma": gamma_d, "status": interior.status, "feasible": interior.feasible,
+                    "seconds": interior.seconds, "stage": "interior", "beta": beta})
+        if interior.feasible:
+            start = interior
+            break
+    T2, _ = rs_balancing(start.R, start.S)
+    verts = [v.transformed(T2) for v in verts]
+    final = None
+    beta_used = float("nan")
+    for beta in options.beta_design:
+        sol = solve_rs(verts, gamma_d, alpha=options.alpha, beta_max=beta, solver=solver)
+        log.append({"gamma": gamma_d, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds,
+                    "stage": "design", "beta": beta, "alpha": options.alpha})
+        if sol.feasible:
+            final, beta_used = sol, beta
+            break
+    if final is None:
+        raise SynthesisError(f"design-level LMI at gamma = {gamma_d:.4g} failed for every bound "
+                             f"{options.beta_design}: {log[-len(options.beta_design):]}")
+    # Reconstruct in the coordinates where R = S = diag(sigma): M and N are then diagonal
+    # and share the conditioning of I - X Y evenly.
+    T3, _ = rs_balancing(final.R, final.S)
+    T3_inv = np.linalg.inv(T3)
+    bal = [v.transformed(T3) for v in verts]
+    R_bal = T3_inv @ final.R @ T3_inv.T
+    S_bal = T3.T @ final.S @ T3
+    seconds["design_lmi"] = time.perf_counter() - t0
+    say(f"design level gamma = {gamma_d:.4g}", 0.8)
+
+    # --- vertex controllers with common X, Y, M, N ---
+    t0 = time.perf_counter()
+    X, Y = (S_bal + S_bal.T) / 2, (R_bal + R_bal.T) / 2
+    k = X.shape[0]
+    U, sv, Vt = np.linalg.svd(np.eye(k) - X @ Y)
+    M = U * np.sqrt(sv)          # M N' = I - X Y, split evenly between the two factors
+    N = Vt.T * np.sqrt(sv)
+    ctrls = []
+    for v in bal:
+        kc = reconstruct_vertex(v, X, Y, M, N, gamma_d, solver)
+        if kc.residual >= 0:
+            raise SynthesisError(f"reconstructed vertex controller violates its BRL (residual {kc.residual:.3g})")
+        ctrls.append(_to_physical(kc, options.omega_0, coords["y_scale"]))
+    seconds["reconstruction"] = time.perf_counter() - t0
+    X_cl = _closed_loop_lyapunov(X, Y, M, N)
+    seconds["total"] = time.perf_counter() - t_all
+    say("vertex controllers reconstructed", 1.0)
+    sig = np.sqrt(np.clip(np.linalg.eigvals(X @ Y).real, 0, None))
+    return SynthesisResult(
+        gamma=gamma_d, gamma_bisection=hi, gamma_infeasible=lo, solver=options.solver,
+        status="optimal" if all(c.status == "optimal" for c in ctrls) and final.status == "optimal"
+        else "verified_inaccurate",
+        n_channels=n_channels, F_x_min=gp.F_x_min, F_x_max=gp.F_x_max, controllers=ctrls,
+        plant_order=gp.order, design_order=k, hankel_singular_values=[float(h) for h in coords["hsv"]],
+        cond_I_minus_XY=float(np.linalg.cond(np.eye(k) - X @ Y)), sigma_RS=(float(sig.min()), float(sig.max())),
+        beta_used=beta_used, seconds=seconds, bisection=log, options=options,
+        projection={"W": np.linalg.inv(T2 @ T3) @ coords["W"], "V": coords["V"] @ T2 @ T3,
+                    "omega_0": options.omega_0, "y_scale": coords["y_scale"], "X_cl": X_cl})

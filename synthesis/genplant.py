@@ -1,0 +1,141 @@
+"""The weighted generalised plant P_ol,w(F_x, s) of eq. 32-46, affine in F_x.
+
+Inputs ``w_w = [d_w; n_w]`` (weighted disturbance moments and noise, eq. 44: d = W_d d_w,
+n = W_n n_w) and ``u`` (V); outputs ``z_w = [W_y y_t; W_u u]`` and ``y = C_y x + n`` (V).
+States per channel: ``[plant (17), W_n (p_n), W_y (p_y)]``. Only the plant block depends
+on F_x, so ``A(F_x) = A_e + F_x A_g`` exactly, with B, C, D constant: the polytopic
+problem of section 4.3 has parameter-independent B_2, C_2, D_12, D_21, which is what
+makes the vertex controllers interpolate to K(F_x) of eq. 48.
+
+For channels y and z the generalised plant is block diagonal: inputs
+``[d_y, d_z, n_y, n_z]`` and ``[u_y, u_z]``, outputs ``[y_t,y, y_t,z, u_t,y, u_t,z]`` and ``[y_y, y_z]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from synthesis.model.plant import LPVPlant, build_plant
+from synthesis.params import DesignParams
+from synthesis.weights import W_n, W_y
+
+__all__ = ["GeneralizedPlant", "Vertex", "build_generalized_plant"]
+
+
+@dataclass(frozen=True)
+class Vertex:
+    """The generalised plant frozen at one load: ``x' = A x + B1 w + B2 u``, ``z = C1 x + D11 w + D12 u``,
+    ``y = C2 x + D21 w`` (D22 = 0)."""
+
+    A: NDArray[np.float64]
+    B1: NDArray[np.float64]
+    B2: NDArray[np.float64]
+    C1: NDArray[np.float64]
+    C2: NDArray[np.float64]
+    D11: NDArray[np.float64]
+    D12: NDArray[np.float64]
+    D21: NDArray[np.float64]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    def transformed(self, T: NDArray, keep: int | None = None) -> "Vertex":
+        """State similarity x = T x_new, optionally keeping only the first ``keep`` new states."""
+        Ti = np.linalg.inv(T)
+        k = self.n if keep is None else keep
+        return Vertex(A=(Ti @ self.A @ T)[:k, :k], B1=(Ti @ self.B1)[:k], B2=(Ti @ self.B2)[:k],
+                      C1=(self.C1 @ T)[:, :k], C2=(self.C2 @ T)[:, :k], D11=self.D11, D12=self.D12, D21=self.D21)
+
+    def scaled(self, omega_0: float, y_scale: float) -> "Vertex":
+        """Frequency scaling s = omega_0 s~ (H-inf norm invariant) and measurement scaling y~ = y / y_scale."""
+        r = np.sqrt(omega_0)
+        return Vertex(A=self.A / omega_0, B1=self.B1 / r, B2=self.B2 / r, C1=self.C1 / r,
+                      C2=self.C2 / (r * y_scale), D11=self.D11, D12=self.D12, D21=self.D21 / y_scale)
+
+
+@dataclass(frozen=True)
+class GeneralizedPlant:
+    """P_ol,w(F_x) with ``A(F_x) = A_e + F_x A_g``; everything else constant."""
+
+    A_e: NDArray[np.float64]
+    A_g: NDArray[np.float64]
+    B1: NDArray[np.float64]
+    B2: NDArray[np.float64]
+    C1: NDArray[np.float64]
+    C2: NDArray[np.float64]
+    D11: NDArray[np.float64]
+    D12: NDArray[np.float64]
+    D21: NDArray[np.float64]
+    n_channels: int
+    plant: LPVPlant
+    F_x_min: float
+    F_x_max: float
+
+    @property
+    def order(self) -> int:
+        return self.A_e.shape[0]
+
+    def at(self, F_x: float) -> Vertex:
+        """The generalised plant frozen at load F_x (N)."""
+        return Vertex(A=self.A_e + F_x * self.A_g, B1=self.B1, B2=self.B2, C1=self.C1, C2=self.C2,
+                      D11=self.D11, D12=self.D12, D21=self.D21)
+
+    def vertices(self) -> tuple[Vertex, Vertex]:
+        """The polytope's vertices at F_x_min and F_x_max (section 4.3)."""
+        return self.at(self.F_x_min), self.at(self.F_x_max)
+
+
+def _channel(design: DesignParams, plant: LPVPlant) -> dict[str, NDArray]:
+    w = design.weights
+    wn, wy = W_n(w), W_y(w)
+    n_p, n_n, n_y = plant.order, wn.n, wy.n
+    N = n_p + n_n + n_y
+    p, nn, yy = slice(0, n_p), slice(n_p, n_p + n_n), slice(n_p + n_n, N)
+    A_e = np.zeros((N, N))
+    A_g = np.zeros((N, N))
+    A_e[p, p] = plant.A_e
+    A_g[p, p] = plant.A_g
+    A_e[nn, nn] = wn.A
+    A_e[yy, yy] = wy.A
+    A_e[yy, p] = wy.B @ plant.C_y          # W_y is driven by y_t = C_y x
+    B1 = np.zeros((N, 2))
+    B1[p, 0:1] = plant.B_d * w.W_d         # d = W_d d_w
+    B1[nn, 1:2] = wn.B                     # n = W_n n_w
+    B2 = np.zeros((N, 1))
+    B2[p] = plant.B_u
+    C1 = np.zeros((2, N))
+    C1[0:1, p] = wy.D @ plant.C_y
+    C1[0:1, yy] = wy.C
+    D12 = np.array([[0.0], [w.W_u]])
+    C2 = np.zeros((1, N))
+    C2[:, p] = plant.C_y
+    C2[:, nn] = wn.C
+    D21 = np.array([[0.0, wn.D[0, 0]]])
+    return dict(A_e=A_e, A_g=A_g, B1=B1, B2=B2, C1=C1, C2=C2, D11=np.zeros((2, 2)), D12=D12, D21=D21)
+
+
+def build_generalized_plant(design: DesignParams, n_channels: int = 1) -> GeneralizedPlant:
+    """The weighted generalised plant of eq. 35/37 for one channel (y) or two (y, z)."""
+    if n_channels not in (1, 2):
+        raise ValueError(f"n_channels must be 1 or 2, got {n_channels}")
+    plant = build_plant(design.model, n_channels=1)
+    ch = _channel(design, plant)
+    if n_channels == 1:
+        mats = ch
+    else:
+        bd = scipy.linalg.block_diag
+        # block-diagonal, then reorder the signal groups: w = [d_y, d_z, n_y, n_z], z = [yt_y, yt_z, ut_y, ut_z]
+        w_perm = [0, 2, 1, 3]
+        mats = {k: bd(ch[k], ch[k]) for k in ("A_e", "A_g", "B2", "C2", "D12", "D21", "B1", "C1", "D11")}
+        mats["B1"] = mats["B1"][:, w_perm]
+        mats["D21"] = mats["D21"][:, w_perm]
+        mats["C1"] = mats["C1"][w_perm, :]
+        mats["D12"] = mats["D12"][w_perm, :]
+        mats["D11"] = mats["D11"][np.ix_(w_perm, w_perm)]
+    return GeneralizedPlant(**mats, n_channels=n_channels, plant=build_plant(design.model, n_channels),
+                            F_x_min=design.model.F_x_min, F_x_max=design.model.F_x_max)

@@ -1,0 +1,305 @@
+"""LMIs of polytopic H-infinity synthesis and analysis, in cvxpy.
+
+Three problems, each over the vertices of a polytopic plant whose B2, C2, D12, D21 do not
+depend on the scheduling parameter (true here, see ``synthesis.genplant``):
+
+1. :func:`solve_rs` — existence of a quadratic H-inf controller of level gamma, in the
+   projection form of Gahinet & Apkarian, "A linear matrix inequality approach to
+   H-infinity control", Int. J. Robust Nonlinear Control 4 (1994), and Apkarian, Gahinet &
+   Becker, "Self-scheduled H-infinity control of linear parameter-varying systems",
+   Automatica 31 (1995): find R, S with, at every vertex i,
+
+       [N_R 0; 0 I]' [A_i R + R A_i', R C1', B1; C1 R, -g I, D11; B1', D11', -g I] [N_R 0; 0 I] < 0
+       [N_S 0; 0 I]' [A_i' S + S A_i, S B1, C1'; B1' S, -g I, D11'; C1, D11, -g I] [N_S 0; 0 I] < 0
+       [R, alpha I; alpha I, S] >= 0,   R <= beta I,  S <= beta I,
+
+   with N_R, N_S bases of the null spaces of [B2', D12'] and [C2, D21]. ``alpha > 1``
+   keeps the eigenvalues of R S at least alpha^2 > 1, so that I - S R (which the
+   controller reconstruction inverts) stays away from singular; ``beta`` bounds the
+   Lyapunov variables.
+2. :func:`reconstruct_vertex` — with X = S and Y = R fixed, the vertex controller
+   follows from the change of variables of Scherer, Gahinet & Chilali, "Multiobjective
+   output-feedback control via LMI optimization", IEEE TAC 42 (1997): the BRL is linear in
+   (A^, B^, C^, D^), and so are the controller matrices for fixed M, N with
+   M N' = I - X Y. Both vertices use the same X, Y, M, N, so their controllers live in
+   the same coordinates and any convex combination keeps the BRL with one common
+   closed-loop Lyapunov matrix (the polytopic argument of Apkarian et al. 1995). Among
+   the admissible controllers the one with the smallest ||A_K||_2 is taken: it bounds the
+   controller's pole magnitudes, which a 5 kHz discretisation needs.
+3. :func:`brl_certificate` — the bounded real lemma of eq. 51 as an analysis LMI for
+   given closed loops with one common X.
+
+Strict inequalities are imposed with a margin ``eps`` well above the solver tolerance.
+Every solution is checked a posteriori by computing the eigenvalues of the LMIs at the
+returned values (:func:`rs_residual`, ...): a solver status other than optimal is
+accepted only when that check passes.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Sequence
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from synthesis.genplant import Vertex
+
+__all__ = ["SolverChoice", "RSSolution", "solve_rs", "rs_residual", "rs_balancing", "reconstruct_vertex",
+           "VertexController", "brl_certificate", "brl_residual", "closed_loop", "SOLVERS"]
+
+#: Accepted solver names (lower case, as on the command line) -> cvxpy solver.
+SOLVERS = {"clarabel": "CLARABEL", "scs": "SCS"}
+
+# Clarabel: tolerances an order below the LMI margins; SCS: its accuracy is lower, so the
+# margins below are sized for it and every result is checked a posteriori anyway.
+_SOLVER_OPTIONS = {
+    "clarabel": dict(tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8, max_iter=300),
+    "scs": dict(eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000),
+}
+_ACCEPTED = ("optimal", "optimal_inaccurate")
+
+
+@dataclass(frozen=True)
+class SolverChoice:
+    """Which conic solver to use and the LMI margin ``eps`` for strict inequalities."""
+
+    name: str = "clarabel"
+    eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.name not in SOLVERS:
+            raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {self.name!r}")
+        if not (0 < self.eps < 1e-2):
+            raise ValueError(f"eps must be in (0, 1e-2), got {self.eps}")
+
+    def solve(self, problem: cp.Problem) -> str:
+        """Solve; a solver crash is reported as status ``"error"`` instead of an exception."""
+        try:
+            with warnings.catch_warnings():
+                # "solution may be inaccurate": every accepted solution is re-checked by the caller
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=SOLVERS[self.name], **_SOLVER_OPTIONS[self.name])
+        except cp.SolverError:
+            return "error"
+        return str(problem.status)
+
+
+def _sym(M: cp.Expression) -> cp.Expression:
+    return (M + M.T) / 2
+
+
+def _null_bases(v: Vertex) -> tuple[NDArray, NDArray]:
+    N_R = scipy.linalg.null_space(np.hstack([v.B2.T, v.D12.T]))
+    N_S = scipy.linalg.null_space(np.hstack([v.C2, v.D21]))
+    return N_R, N_S
+
+
+def _rs_blocks(v: Vertex, R, S, gamma: float, lib) -> tuple:
+    """The two projected LMI matrices at one vertex (``lib`` is cvxpy or numpy)."""
+    m1, p1 = v.B1.shape[1], v.C1.shape[0]
+    bmat = cp.bmat if lib is cp else np.block
+    N_R, N_S = _null_bases(v)
+    M_R = bmat([[v.A @ R + R @ v.A.T, R @ v.C1.T, v.B1],
+                [v.C1 @ R, -gamma * np.eye(p1), v.D11],
+                [v.B1.T, v.D11.T, -gamma * np.eye(m1)]])
+    M_S = bmat([[v.A.T @ S + S @ v.A, S @ v.B1, v.C1.T],
+                [v.B1.T @ S, -gamma * np.eye(m1), v.D11.T],
+                [v.C1, v.D11, -gamma * np.eye(p1)]])
+    T_R = scipy.linalg.block_diag(N_R, np.eye(m1))
+    T_S = scipy.linalg.block_diag(N_S, np.eye(p1))
+    return T_R.T @ M_R @ T_R, T_S.T @ M_S @ T_S
+
+
+@dataclass(frozen=True)
+class RSSolution:
+    """Outcome of :func:`solve_rs`: status, the variables (None unless accepted), timing, residual."""
+
+    status: str
+    gamma: float
+    R: NDArray[np.float64] | None
+    S: NDArray[np.float64] | None
+    seconds: float
+    residual: float  # largest eigenvalue of the LMIs at the returned values (< 0 when accepted)
+
+    @property
+    def feasible(self) -> bool:
+        return self.R is not None
+
+
+def rs_residual(vertices: Sequence[Vertex], gamma: float, R: NDArray, S: NDArray, alpha: float = 1.0) -> float:
+    """Largest eigenvalue over all LMIs of :func:`solve_rs` (negative: all strictly satisfied).
+
+    The coupling LMI enters with the opposite sign (its smallest eigenvalue must be >= 0).
+    """
+    worst = -np.inf
+    for v in vertices:
+        for L in _rs_blocks(v, R, S, gamma, np):
+            worst = max(worst, float(np.linalg.eigvalsh((L + L.T) / 2).max()))
+    n = R.shape[0]
+    coupling = np.block([[R, alpha * np.eye(n)], [alpha * np.eye(n), S]])
+    worst = max(worst, -float(np.linalg.eigvalsh(coupling).min()))
+    return worst
+
+
+def solve_rs(vertices: Sequence[Vertex], gamma: float, *, alpha: float = 1.0, beta_max: float = 1e6,
+             solver: SolverChoice = SolverChoice()) -> RSSolution:
+    """Feasibility of the projected H-inf LMIs at level ``gamma`` with common R, S (see module doc).
+
+    A solution is accepted only if the LMIs hold at the returned values with margin
+    ``solver.eps / 10`` (checked with numpy eigenvalues, not trusted from the solver).
+    """
+    n = vertices[0].n
+    R = cp.Variable((n, n), symmetric=True)
+    S = cp.Variable((n, n), symmetric=True)
+    cons = []
+    for v in vertices:
+        for L in _rs_blocks(v, R, S, gamma, cp):
+            cons.append(_sym(L) << -solver.eps * np.eye(L.shape[0]))
+    cons.append(cp.bmat([[R, alpha * np.eye(n)], [alpha * np.eye(n), S]]) >> 0)
+    cons += [R << beta_max * np.eye(n), S << beta_max * np.eye(n)]
+    t0 = time.perf_counter()
+    status = solver.solve(cp.Problem(cp.Minimize(0), cons))
+    dt = time.perf_counter() - t0
+    if status in _ACCEPTED and R.value is not None:
+        Rv, Sv = (R.value + R.value.T) / 2, (S.value + S.value.T) / 2
+        res = rs_residual(vertices, gamma, Rv, Sv, alpha)
+        if res < -solver.eps / 10:
+            return RSSolution(status, gamma, Rv, Sv, dt, res)
+        return RSSolution(f"{status}_rejected", gamma, None, None, dt, res)
+    return RSSolution(status, gamma, None, None, dt, float("nan"))
+
+
+def rs_balancing(R: NDArray, S: NDArray) -> tuple[NDArray, NDArray]:
+    """Similarity T with T^-1 R T^-T = T' S T = diag(sigma): the coordinates where R and S are equal.
+
+    Returns (T, sigma); sigma^2 are the (coordinate-free) eigenvalues of R S.
+    """
+    L_R = np.linalg.cholesky(R)
+    L_S = np.linalg.cholesky(S)
+    U, sigma, Vt = np.linalg.svd(L_S.T @ L_R)
+    return L_R @ Vt.T @ np.diag(sigma ** -0.5), sigma
+
+
+@dataclass(frozen=True)
+class VertexController:
+    """One vertex controller ``x_K' = A x_K + B y``, ``u = C x_K + D y`` and how it was found."""
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    C: NDArray[np.float64]
+    D: NDArray[np.float64]
+    status: str
+    norm_A: float
+    residual: float
+    seconds: float
+
+
+def _sgc_lmi(v: Vertex, X: NDArray, Y: NDArray, gamma: float, Ah, Bh, Ch, Dh, lib):
+    m1, p1 = v.B1.shape[1], v.C1.shape[0]
+    bmat = cp.bmat if lib is cp else np.block
+    A, B1, B2, C1, C2, D11, D12, D21 = v.A, v.B1, v.B2, v.C1, v.C2, v.D11, v.D12, v.D21
+    M11 = A @ Y + Y @ A.T + B2 @ Ch + (B2 @ Ch).T
+    M21 = Ah + (A + B2 @ Dh @ C2).T
+    M22 = A.T @ X + X @ A + Bh @ C2 + (Bh @ C2).T
+    M31 = (B1 + B2 @ Dh @ D21).T
+    M32 = (X @ B1 + Bh @ D21).T
+    M41 = C1 @ Y + D12 @ Ch
+    M42 = C1 + D12 @ Dh @ C2
+    M43 = D11 + D12 @ Dh @ D21
+    return bmat([[M11, M21.T, M31.T, M41.T],
+                 [M21, M22, M32.T, M42.T],
+                 [M31, M32, -gamma * np.eye(m1), M43.T],
+                 [M41, M42, M43, -gamma * np.eye(p1)]])
+
+
+def _controller_from_hats(v: Vertex, X, Y, M, N, Ah, Bh, Ch, Dh):
+    """Controller matrices from the SGC variables (affine in them for fixed X, Y, M, N)."""
+    N_inv = np.linalg.inv(N)
+    M_invT = np.linalg.inv(M.T)
+    D_K = Dh
+    C_K = (Ch - D_K @ v.C2 @ Y) @ M_invT
+    B_K = N_inv @ (Bh - X @ v.B2 @ D_K)
+    A_K = N_inv @ (Ah - N @ B_K @ v.C2 @ Y - X @ v.B2 @ C_K @ M.T - X @ (v.A + v.B2 @ D_K @ v.C2) @ Y) @ M_invT
+    return A_K, B_K, C_K, D_K
+
+
+def reconstruct_vertex(v: Vertex, X: NDArray, Y: NDArray, M: NDArray, N: NDArray, gamma: float,
+                       solver: SolverChoice = SolverChoice()) -> VertexController:
+    """The vertex controller with the smallest ||A_K||_2 that meets the BRL at ``gamma`` with X, Y fixed.
+
+    ``M N' = I - X Y`` must hold (``M``, ``N`` shared by all vertices).
+    """
+    n, p2, m2 = v.n, v.C2.shape[0], v.B2.shape[1]
+    Ah = cp.Variable((n, n))
+    Bh = cp.Variable((n, p2))
+    Ch = cp.Variable((m2, n))
+    Dh = cp.Variable((m2, p2))
+    L = _sgc_lmi(v, X, Y, gamma, Ah, Bh, Ch, Dh, cp)
+    A_K, *_ = _controller_from_hats(v, X, Y, M, N, Ah, Bh, Ch, Dh)
+    t = cp.Variable()
+    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0]),
+            cp.bmat([[t * np.eye(n), A_K], [A_K.T, t * np.eye(n)]]) >> 0]
+    t0 = time.perf_counter()
+    status = solver.solve(cp.Problem(cp.Minimize(t), cons))
+    dt = time.perf_counter() - t0
+    if status not in _ACCEPTED or Ah.value is None:
+        raise RuntimeError(f"controller reconstruction failed: solver status {status!r}")
+    vals = [Ah.value, Bh.value, Ch.value, Dh.value]
+    Lv = _sgc_lmi(v, X, Y, gamma, *vals, np)
+    res = float(np.linalg.eigvalsh((Lv + Lv.T) / 2).max())
+    A_K, B_K, C_K, D_K = _controller_from_hats(v, X, Y, M, N, *vals)
+    return VertexController(A=A_K, B=B_K, C=C_K, D=D_K, status=status, norm_A=float(np.linalg.norm(A_K, 2)),
+                            residual=res, seconds=dt)
+
+
+def closed_loop(v: Vertex, A_K: NDArray, B_K: NDArray, C_K: NDArray, D_K: NDArray
+                ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Lower LFT of a vertex and a controller (eq. 36, 50), D22 = 0; states [plant, controller]."""
+    A = np.block([[v.A + v.B2 @ D_K @ v.C2, v.B2 @ C_K], [B_K @ v.C2, A_K]])
+    B = np.vstack([v.B1 + v.B2 @ D_K @ v.D21, B_K @ v.D21])
+    C = np.hstack([v.C1 + v.D12 @ D_K @ v.C2, v.D12 @ C_K])
+    D = v.D11 + v.D12 @ D_K @ v.D21
+    return A, B, C, D
+
+
+def _brl(A, B, C, D, X, gamma, lib):
+    bmat = cp.bmat if lib is cp else np.block
+    m, p = B.shape[1], C.shape[0]
+    return bmat([[A.T @ X + X @ A, X @ B, C.T],
+                 [B.T @ X, -gamma * np.eye(m), D.T],
+                 [C, D, -gamma * np.eye(p)]])
+
+
+def brl_residual(closed_loops: Sequence[tuple], X: NDArray, gamma: float) -> float:
+    """Largest eigenvalue of the eq. 51 matrices at all closed loops and of -X (negative: certified)."""
+    worst = float(-np.linalg.eigvalsh(X).min())
+    for A, B, C, D in closed_loops:
+        L = _brl(A, B, C, D, X, gamma, np)
+        worst = max(worst, float(np.linalg.eigvalsh((L + L.T) / 2).max()))
+    return worst
+
+
+def brl_certificate(closed_loops: Sequence[tuple], gamma: float, *, solver: SolverChoice = SolverChoice(),
+                    x_min: float = 1e-6, x_max: float = 1e8) -> tuple[bool, str, float, NDArray | None]:
+    """Solve eq. 51 for one common X > 0 at all given closed loops (analysis, no controller variables).
+
+    Returns (certified, solver status, residual, X). Certified means the LMIs hold at the
+    returned X, recomputed with numpy eigenvalues.
+    """
+    n = closed_loops[0][0].shape[0]
+    X = cp.Variable((n, n), symmetric=True)
+    cons = [X >> x_min * np.eye(n), X << x_max * np.eye(n)]
+    for A, B, C, D in closed_loops:
+        L = _brl(A, B, C, D, X, gamma, cp)
+        cons.append(_sym(L) << -solver.eps * np.eye(L.shape[0]))
+    status = solver.solve(cp.Problem(cp.Minimize(0), cons))
+    if status not in _ACCEPTED or X.value is None:
+        return False, status, float("nan"), None
+    Xv = (X.value + X.value.T) / 2
+    res = brl_residual(closed_loops, Xv, gamma)
+    return res < 0, status, res, Xv

@@ -1,0 +1,297 @@
+"""Independent verification of a controller artifact (``beamctl verify``).
+
+Nothing here trusts the LMI solution that produced the artifact: the artifact is read
+back through ``rt_core.artifact`` and checked against the **unreduced** weighted plant.
+
+- ``max_frozen_hinf``: H-inf norm of the weighted closed loop (eq. 36) at frozen loads on a
+  grid over [F_x_min, F_x_max], computed by python-control (Hamiltonian bisection of
+  Bruinsma & Steinbuch, via SLICOT AB13DD when slycot is present) in frequency-scaled
+  coordinates (the norm is invariant under s = omega_0 s~).
+- ``stable_continuous``: every frozen closed loop has all poles in the open left half plane.
+- ``stable_discrete``: the discrete controller against the plant without the Pade model,
+  zero-order-hold discretised at Ts, with one sample of computation delay (output computed
+  from sample k is applied over [t_k+1, t_k+2)): the 1.5-sample delay the Pade model stood for.
+- ``lti_vertex_gamma``: python-control's ``hinfsyn`` at each vertex (lower bounds for any
+  controller at that load) and ``conservatism = gamma / max(lti_vertex_gamma)``.
+- ``quadratic_certificate``: eq. 51 with one common X for the closed loops at both vertices
+  at ``certificate_margin`` x gamma, on the design model (the reduced plant the synthesis
+  used): the synthesis' closed-loop Lyapunov matrix re-checked by eigenvalues, and a fresh
+  analysis LMI solved in coordinates preconditioned by it.
+- ``discretization_mismatch``: largest relative error ||K_d(e^{jwTs}) - K_c(jw)|| / ||K_c(jw)||
+  below ``f_max_hz`` on the grid. ``controller_poles_max_hz``: largest |pole| / 2 pi of A_c(F_x).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from rt_core.artifact import ControllerArtifact
+from synthesis.gainsched import balanced_truncation_transform
+from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
+from synthesis.lmi import SolverChoice, brl_certificate, brl_residual, closed_loop
+from synthesis.model.lti import freqresp
+from synthesis.model.plant import build_plant
+from synthesis.params import DesignParams
+
+__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7"]
+
+#: Relative accuracy asked of the H-inf norm computation.
+HINF_RTOL = 1e-6
+
+
+def split_channels(art: ControllerArtifact) -> list[dict[str, NDArray]] | None:
+    """Per-channel affine matrices if the 2x2 controller is block diagonal (y states first), else None."""
+    n, ny, nu = art.n_states, art.n_y, art.n_u
+    if ny != 2 or nu != 2 or n % 2:
+        return None
+    h = n // 2
+    keys = ("A_e", "A_g", "B_e", "B_g", "C_e", "C_g", "D_e", "D_g")
+    out: list[dict[str, NDArray]] = [{}, {}]
+    for key in keys:
+        M = getattr(art, key)
+        rows = (slice(0, h), slice(h, n)) if key[0] in "AB" else (slice(0, 1), slice(1, 2))
+        cols = (slice(0, h), slice(h, n)) if key[0] in "AC" else (slice(0, 1), slice(1, 2))
+        if np.any(M[rows[0], cols[1]]) or np.any(M[rows[1], cols[0]]):
+            return None
+        for c in (0, 1):
+            out[c][key] = M[rows[c], cols[c]]
+    return out
+
+
+def _at(mats: dict[str, NDArray], F: float, prefix: str = "") -> tuple[NDArray, ...]:
+    return tuple(mats[f"{n}{prefix}_e"] + F * mats[f"{n}{prefix}_g"] for n in "ABCD")
+
+
+def _scaled_loop(A, B, C, D, omega_0: float):
+    r = math.sqrt(omega_0)
+    A, B, C = A / omega_0, B / r, C / r
+    # diagonal balancing for the eigenvalue problems (similarity: norm unchanged)
+    _, (s, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    return A / s[:, None] * s[None, :], B / s[:, None], C * s[None, :], D
+
+
+def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omega_0: float = 2 * math.pi * 400) -> float:
+    """H-inf norm of a stable continuous system (inf if unstable), computed in scaled coordinates."""
+    if np.linalg.eigvals(A).real.max() >= 0:
+        return math.inf
+    As, Bs, Cs, Ds = _scaled_loop(A, B, C, D, omega_0)
+    return float(control.norm(control.ss(As, Bs, Cs, Ds), "inf", tol=HINF_RTOL, print_warning=False))
+
+
+def _discrete_closed_loop_radius(plant_nopade, Kd: tuple, Ts: float, F: float) -> float:
+    """Spectral radius of ZOH plant + one-sample delay + discrete controller at load F."""
+    A = plant_nopade.A(F)
+    Bu, Cy = plant_nopade.B_u, plant_nopade.C_y
+    n, m = A.shape[0], Bu.shape[1]
+    # ZOH via the augmented matrix exponential (Van Loan)
+    E = scipy.linalg.expm(np.block([[A, Bu], [np.zeros((m, n + m))]]) * Ts)
+    Phi, Gam = E[:n, :n], E[:n, n:]
+    Ad, Bd, Cd, Dd = Kd
+    nk = Ad.shape[0]
+    # states [x_p, u_prev, x_K]
+    top = np.hstack([Phi, Gam, np.zeros((n, nk))])
+    mid = np.hstack([Dd @ Cy, np.zeros((m, m)), Cd])
+    bot = np.hstack([Bd @ Cy, np.zeros((nk, m)), Ad])
+    return float(np.abs(np.linalg.eigvals(np.vstack([top, mid, bot]))).max())
+
+
+def _controller_freqresp_continuous(K: tuple, f_hz: NDArray) -> NDArray:
+    return freqresp(*K, 2 * np.pi * f_hz)
+
+
+def _controller_freqresp_discrete(Kd: tuple, f_hz: NDArray, Ts: float) -> NDArray:
+    Ad, Bd, Cd, Dd = Kd
+    z = np.exp(1j * 2 * np.pi * f_hz * Ts)
+    n = Ad.shape[0]
+    return np.array([Cd @ np.linalg.solve(zi * np.eye(n) - Ad, Bd) + Dd for zi in z])
+
+
+def _lti_gamma(v: Vertex, omega_0: float, y_scale: float, T: NDArray) -> float:
+    s = v.scaled(omega_0, y_scale).transformed(T)
+    P = control.ss(s.A, np.hstack([s.B1, s.B2]), np.vstack([s.C1, s.C2]),
+                   np.block([[s.D11, s.D12], [s.D21, np.zeros((s.C2.shape[0], s.B2.shape[1]))]]))
+    _, _, gam, _ = control.hinfsyn(P, s.C2.shape[0], s.B2.shape[1])
+    return float(gam)
+
+
+def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: int = 60, f_max_hz: float = 500.0,
+                    certificate_margin: float = 1.01, solver: str = "clarabel",
+                    omega_0: float = 2 * math.pi * 400.0,
+                    progress: Callable[[str, float], None] | None = None) -> dict[str, Any]:
+    """Run every check of the module docstring; returns a JSON-ready dict with ``passed``."""
+    if n_loads < 2:
+        raise ValueError(f"n_loads must be >= 2, got {n_loads}")
+    say = progress or (lambda msg, frac: None)
+    t_all = time.perf_counter()
+    loads = np.linspace(art.F_x_min, art.F_x_max, n_loads)
+    channels = split_channels(art)
+    n_ch = 1 if channels is not None else 2
+    gp = build_generalized_plant(design, n_ch)
+    ctrl = channels[0] if channels is not None else {k: getattr(art, k) for k in
+                                                       ("A_e", "A_g", "B_e", "B_g", "C_e", "C_g", "D_e", "D_g")}
+    identical = channels is not None and all(np.array_equal(channels[0][k], channels[1][k]) for k in channels[0])
+    out: dict[str, Any] = {"gamma": art.gamma, "n_loads": n_loads, "F_x_range_N": [art.F_x_min, art.F_x_max],
+                           "checked_as": ("one channel (2x2 controller is block diagonal with identical channels)"
+                                          if identical else "per channel" if channels else "full 2x2"),
+                           "controller_states": art.n_states}
+    # --- frozen H-inf and continuous stability on the grid ---
+    t0 = time.perf_counter()
+    ctrl_list = channels if (channels is not None and not identical) else [ctrl]
+    norms, max_re = [], []
+    for i, F in enumerate(loads):
+        worst_norm, worst_re = 0.0, -math.inf
+        for c in ctrl_list:
+            A, B, C, D = closed_loop(gp.at(F), *_at(c, F))
+            worst_re = max(worst_re, float(np.linalg.eigvals(A).real.max()))
+            worst_norm = max(worst_norm, hinf_norm(A, B, C, D, omega_0))
+        norms.append(worst_norm)
+        max_re.append(worst_re)
+        if i % 10 == 0:
+            say(f"frozen H-inf norms: {i + 1}/{n_loads}", 0.05 + 0.45 * i / n_loads)
+    out["frozen_hinf"] = [{"load_N": float(F), "hinf": float(h)} for F, h in zip(loads, norms)]
+    out["max_frozen_hinf"] = float(max(norms))
+    out["stable_continuous"] = bool(max(max_re) < 0)
+    out["closed_loop_max_real_part_rad_s"] = float(max(max_re))
+    out["seconds_frozen"] = time.perf_counter() - t0
+
+    # --- discrete closed loop with the true sampling delay ---
+    t0 = time.perf_counter()
+    plant_np = build_plant(design.model.replace(pade_order=0), n_channels=2)
+    radii = [_discrete_closed_loop_radius(plant_np, art.discrete_at(F), art.Ts, F) for F in loads]
+    out["stable_discrete"] = bool(max(radii) < 1.0)
+    out["discrete_spectral_radius_max"] = float(max(radii))
+    # --- discretisation mismatch and controller poles ---
+    f = np.geomspace(1.0, f_max_hz, 200)
+    mismatch = 0.0
+    poles_hz = 0.0
+    ctrl_unstable = -math.inf
+    for F in loads:
+        Kc = art.continuous_at(F)
+        Hc = _controller_freqresp_continuous(Kc, f)
+        Hd = _controller_freqresp_discrete(art.discrete_at(F), f, art.Ts)
+        num = np.linalg.norm(Hd - Hc, ord=2, axis=(1, 2))
+        den = np.linalg.norm(Hc, ord=2, axis=(1, 2))
+        mismatch = max(mismatch, float((num / den).max()))
+        ev = np.linalg.eigvals(Kc[0])
+        poles_hz = max(poles_hz, float(np.abs(ev).max() / (2 * np.pi)))
+        ctrl_unstable = max(ctrl_unstable, float(ev.real.max()))
+    out["discretization_mismatch"] = mismatch
+    out["discretization_f_max_hz"] = f_max_hz
+    out["controller_poles_max_hz"] = poles_hz
+    out["controller_max_real_part_rad_s"] = ctrl_unstable
+    if art.Lw_e is not None:
+        rho = 0.0
+        for F in loads:
+            Ad, _, Cd, _ = art.discrete_at(F)
+            rho = max(rho, float(np.abs(np.linalg.eigvals(Ad - (art.Lw_e + F * art.Lw_g) @ Cd)).max()))
+        out["anti_windup_spectral_radius_max"] = rho
+    out["seconds_discrete"] = time.perf_counter() - t0
+    say("discrete checks done", 0.6)
+
+    # --- LTI lower bounds at the vertices ---
+    t0 = time.perf_counter()
+    gp1 = gp if n_ch == 1 else build_generalized_plant(design, 1)
+    y_scale = float(np.abs(gp1.D21).max())
+    T, _ = balanced_truncation_transform(gp1.at(art.F_x_min).scaled(omega_0, y_scale))
+    lti = [_lti_gamma(gp1.at(F), omega_0, y_scale, T) for F in (art.F_x_min, art.F_x_max)]
+    out["lti_vertex_gamma"] = lti
+    out["conservatism"] = float(art.gamma / max(lti))
+    out["seconds_lti"] = time.perf_counter() - t0
+    say("LTI vertex bounds done", 0.75)
+
+    # --- quadratic certificate (eq. 51) at the vertices with one common X ---
+    # On the design model (the reduced plant the synthesis used, rebuilt from the artifact's
+    # recorded projection): that is the model the LMI's gamma is a statement about; the
+    # truncated states are covered by the frozen checks above on the unreduced plant.
+    # Two ways, both reported: (a) the closed-loop Lyapunov matrix recorded by the synthesis,
+    # re-checked here by eigenvalues of eq. 51 at the closed loops built from the artifact's
+    # own matrices; (b) a fresh analysis LMI (cvxpy) in coordinates where that matrix is I.
+    t0 = time.perf_counter()
+    g_cert = certificate_margin * art.gamma
+    cert: dict[str, Any] = {"gamma": g_cert}
+    dm = art.meta.get("design_model")
+    certified = False
+    if dm is not None and channels is not None and identical:
+        W, V, X_cl = (np.asarray(dm[k], dtype=float) for k in ("W", "V", "X_cl"))
+        w0, ys = float(dm["omega_0"]), float(dm["y_scale"])
+        gp1 = build_generalized_plant(design, 1)
+        loops = []
+        for F in (art.F_x_min, art.F_x_max):
+            v = gp1.at(F).scaled(w0, ys)
+            vd = Vertex(A=W @ v.A @ V, B1=W @ v.B1, B2=W @ v.B2, C1=v.C1 @ V, C2=v.C2 @ V,
+                        D11=v.D11, D12=v.D12, D21=v.D21)
+            Ak, Bk, Ck, Dk = _at(ctrl, F)
+            r = math.sqrt(w0)
+            loops.append(closed_loop(vd, Ak / w0, Bk * ys / r, Ck / r, Dk * ys))
+        if X_cl.shape != loops[0][0].shape:
+            cert["error"] = f"recorded X_cl has shape {X_cl.shape}, closed loop has {loops[0][0].shape}"
+        else:
+            res_rec = brl_residual(loops, X_cl, g_cert)
+            cert["recorded_X_residual"] = res_rec
+            w, U = np.linalg.eigh(X_cl)
+            if w.min() > 0:
+                T = U @ np.diag(w ** -0.5)   # T' X_cl T = I
+                Ti = np.linalg.inv(T)
+                pre = [(Ti @ A @ T, Ti @ B, C @ T, D) for A, B, C, D in loops]
+                ok, status, res, _ = brl_certificate(pre, g_cert, solver=SolverChoice(solver))
+                cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
+            else:
+                ok = False
+            certified = bool(res_rec < 0 or ok)
+            cert["model"] = f"design model: {W.shape[0]} of {W.shape[1]} states per channel"
+    else:
+        cert["error"] = "artifact has no design_model record (or its channels differ): no certificate attempted"
+    out["quadratic_certificate"] = certified
+    out["certificate"] = cert
+    out["seconds_certificate"] = time.perf_counter() - t0
+    out["seconds"] = time.perf_counter() - t_all
+    out["passed"] = bool(out["max_frozen_hinf"] <= art.gamma * (1 + 1e-3) and out["stable_continuous"]
+                         and out["stable_discrete"] and out["quadratic_certificate"])
+    say("verification done", 1.0)
+    return out
+
+
+def figure7(art: ControllerArtifact, design: DesignParams, path, loads_N=(337.0, 3000.0, 5000.0)) -> None:
+    """Paper Fig. 7: |d -> y_t| open and closed loop at the given loads, with the eq. 52 bound times gamma."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from synthesis.weights import W_y
+
+    plant = build_plant(design.model, n_channels=1)
+    ch = split_channels(art)
+    ctrl = ch[0] if ch is not None else None
+    f = np.geomspace(1.0, 2000.0, 800)
+    w = 2 * np.pi * f
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    styles = ["-", "--", ":"]
+    for F, ls in zip(loads_N, styles):
+        H_ol = freqresp(plant.A(F), plant.B_d, plant.C_y, np.zeros((1, 1)), w)[:, 0, 0]
+        ax.loglog(f, np.abs(H_ol), ls, color="0.45", label=f"open loop, {F:.0f} N")
+        if ctrl is not None:
+            Ak, Bk, Ck, Dk = _at(ctrl, F)
+            A = np.block([[plant.A(F) + plant.B_u @ Dk @ plant.C_y, plant.B_u @ Ck], [Bk @ plant.C_y, Ak]])
+            B = np.vstack([plant.B_d, np.zeros((Ak.shape[0], 1))])
+            C = np.hstack([plant.C_y, np.zeros((1, Ak.shape[0]))])
+            H_cl = freqresp(A, B, C, np.zeros((1, 1)), w)[:, 0, 0]
+            ax.loglog(f, np.abs(H_cl), ls, color="C0", label=f"closed loop, {F:.0f} N")
+    wy = W_y(design.weights)
+    Wy = freqresp(wy.A, wy.B, wy.C, wy.D, w)[:, 0, 0]
+    bound = art.gamma / np.abs(design.weights.W_d * Wy)
+    ax.loglog(f, bound, color="C3", label=r"$\gamma\,\Gamma_{d\to y_t}$ (eq. 52 times $\gamma$)")
+    ax.set_xlabel("frequency in Hz")
+    ax.set_ylabel(r"$|P_{d\to y_t}|$ in V/(N mm)")
+    ax.set_title("Disturbance to measured output, open and closed loop (cf. paper Fig. 7)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

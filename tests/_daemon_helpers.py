@@ -1,0 +1,247 @@
+"""Helpers for the daemon tests: a paced plant process, a daemon process, a command client.
+
+The plant (``python tests/_daemon_helpers.py plant ...``) binds a PAIR socket like the emulator, waits
+for the daemon's handshake, sends sensor frames at ``--rate`` Hz (absolute sleeps) for ``--duration`` s
+with an optional malformed frame every ``--bad-every`` frames, collects every actuator frame, and
+writes them (seq, u, status, arrival) to ``--out`` as .npz. Written with pyzmq and the Python codec
+only, independent of the daemon's compiled loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zmq
+
+REPO = Path(__file__).resolve().parents[1]
+#: bound on a daemon process becoming ready (import, JIT of the loop on a loaded 2-core machine), s
+DAEMON_READY_TIMEOUT_S = 90.0
+#: bound on one command round trip, ms
+REQUEST_TIMEOUT_MS = 5000
+#: kinds of malformed frames the plant cycles through
+BAD_KINDS = ("size", "magic", "nan", "fx")
+
+
+def toml_text(cfg: dict[str, Any]) -> str:
+    """A TOML file from a two-level dict (top-level scalars, then tables of scalars/lists)."""
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in cfg.items() if not isinstance(v, dict)]
+    for t, kv in cfg.items():
+        if isinstance(kv, dict):
+            lines.append(f"[{t}]")
+            lines += [f"{k} = {val(v)}" for k, v in kv.items()]
+    return "\n".join(lines) + "\n"
+
+
+def base_config(tmp: Path, **tables: dict[str, Any]) -> dict[str, Any]:
+    """A test configuration: ipc endpoints in ``tmp``, no memory locking, the log in ``tmp/daemon.log``."""
+    cfg: dict[str, Any] = {
+        "endpoints": {"data": f"ipc://{tmp}/plant", "command": f"ipc://{tmp}/cmd", "telemetry": f"ipc://{tmp}/tel"},
+        "realtime": {"lock_memory": False},
+        "recording": {"directory": str(tmp / "rec")},
+        "log": {"file": str(tmp / "daemon.log"), "level": "info"},
+        "watchdog": {"timeout_periods": 250},  # 50 ms: the Python plant's own hiccups must not trip it
+    }
+    for t, kv in tables.items():
+        cfg.setdefault(t, {}).update(kv)
+    return cfg
+
+
+class Client:
+    """A command client (REQ, relaxed so that a lost reply does not wedge it)."""
+
+    def __init__(self, ctx: zmq.Context, endpoint: str, curve: tuple[bytes, bytes, bytes] | None = None,
+                 timeout_ms: int = REQUEST_TIMEOUT_MS) -> None:
+        self.timeout_ms = timeout_ms
+        self.sock = ctx.socket(zmq.REQ)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.setsockopt(zmq.REQ_RELAXED, 1)
+        self.sock.setsockopt(zmq.REQ_CORRELATE, 1)
+        self.sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
+        if curve is not None:
+            pub, sec, server_pub = curve
+            self.sock.curve_publickey, self.sock.curve_secretkey, self.sock.curve_serverkey = pub, sec, server_pub
+        self.sock.connect(endpoint)
+
+    def raw(self, data: bytes, timeout_ms: int | None = None) -> dict[str, Any]:
+        self.sock.send(data)
+        if timeout_ms is not None:
+            self.sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
+        try:
+            return json.loads(self.sock.recv())
+        finally:
+            if timeout_ms is not None:
+                self.sock.setsockopt(zmq.RCVTIMEO, self.timeout_ms)
+
+    def __call__(self, cmd: str, timeout_ms: int | None = None, **args: Any) -> dict[str, Any]:
+        if cmd == "configure" and timeout_ms is None:
+            timeout_ms = int(DAEMON_READY_TIMEOUT_S * 1000)  # configure compiles the loop
+        return self.raw(json.dumps({"cmd": cmd, **args}).encode(), timeout_ms)
+
+    def close(self) -> None:
+        self.sock.close(0)
+
+
+class DaemonProcess:
+    """``python -m hil.daemon --config FILE`` in its own process, with its ready line read."""
+
+    def __init__(self, tmp: Path, cfg: dict[str, Any], *extra: str) -> None:
+        self.cfg_path = tmp / "rig.toml"
+        self.cfg_path.write_text(toml_text(cfg))
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        self.stdout = open(tmp / "daemon.stdout", "w+")
+        self.stderr_path = tmp / "daemon.stderr"
+        self.proc = subprocess.Popen([sys.executable, "-m", "hil.daemon", "--config", str(self.cfg_path), *extra],
+                                     stdout=self.stdout, stderr=open(self.stderr_path, "w"), cwd=REPO, env=env)
+        self.ready: dict[str, Any] = {}
+        t_end = time.monotonic() + DAEMON_READY_TIMEOUT_S
+        while time.monotonic() < t_end and self.proc.poll() is None:
+            self.stdout.seek(0)
+            line = self.stdout.readline()
+            if line.endswith("\n"):
+                self.ready = json.loads(line)
+                break
+            time.sleep(0.05)
+        if not self.ready:
+            self.kill()
+            raise RuntimeError(f"daemon: expected a ready line within {DAEMON_READY_TIMEOUT_S} s, got none; "
+                               f"rc={self.proc.returncode}, stderr: {self.stderr_path.read_text()[-2000:]}")
+
+    def terminate(self, timeout_s: float = 20.0) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        return self.proc.wait(timeout_s)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+class PlantProcess:
+    """The paced plant of this module in its own process."""
+
+    def __init__(self, endpoint: str, out: Path, rate_hz: float = 5000.0, duration_s: float = 3.0,
+                 bad_every: int = 0, y_amp_V: float = 0.01) -> None:
+        self.out = out
+        self.proc = subprocess.Popen([sys.executable, __file__, "plant", "--bind", endpoint, "--out", str(out),
+                                      "--rate", str(rate_hz), "--duration", str(duration_s),
+                                      "--bad-every", str(bad_every), "--y-amp", str(y_amp_V)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        line = self.proc.stdout.readline()  # "bound" once the socket is bound
+        if not line.startswith("bound"):
+            raise RuntimeError(f"plant: expected 'bound', got {line!r}; stderr: {self.proc.stderr.read()}")
+
+    def result(self, timeout_s: float = 60.0) -> dict[str, np.ndarray]:
+        rc = self.proc.wait(timeout_s)
+        if rc != 0:
+            raise RuntimeError(f"plant: exit status {rc}; stderr: {self.proc.stderr.read()}")
+        with np.load(self.out) as f:
+            return {k: f[k] for k in f.files}
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+def _plant_main(a: argparse.Namespace) -> int:
+    from zmq.utils.monitor import recv_monitor_message
+
+    sys.path.insert(0, str(REPO))
+    from rt_core.protocol import SensorFrame, pack_sensor, unpack_actuator
+
+    ctx = zmq.Context()
+    s = ctx.socket(zmq.PAIR)
+    s.setsockopt(zmq.LINGER, 0)
+    mon = s.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
+    s.bind(a.bind)
+    print("bound", flush=True)
+    if not mon.poll(120_000):
+        raise TimeoutError("plant: expected the daemon to connect within 120 s, it did not")
+    recv_monitor_message(mon)
+    s.disable_monitor()
+    mon.close(0)
+    time.sleep(0.05)
+    period = 1.0 / a.rate
+    n = int(round(a.duration * a.rate))
+    seqs, us, sts, t_arr, sent_ns = [], [], [], [], np.zeros(n, np.int64)
+    t0 = time.monotonic()
+    bad = 0
+    for k in range(n):
+        t_k = t0 + k * period
+        dt = t_k - time.monotonic()
+        if dt > 0:
+            time.sleep(dt)
+        F = 2500.0 + 1000.0 * math.sin(2 * math.pi * 0.5 * k * period)
+        y = (a.y_amp * math.sin(2 * math.pi * 7.0 * k * period), a.y_amp * math.cos(2 * math.pi * 5.0 * k * period))
+        frame = pack_sensor(SensorFrame(seq=k, t_send_ns=time.monotonic_ns(), F_x_N=F, y_V=y))
+        if a.bad_every and k % a.bad_every == a.bad_every - 1:
+            kind = BAD_KINDS[bad % len(BAD_KINDS)]
+            bad += 1
+            if kind == "size":
+                frame = frame[:40]
+            elif kind == "magic":
+                frame = b"XXXX" + frame[4:]
+            elif kind == "nan":
+                frame = frame[:32] + struct.pack("<d", float("nan")) + frame[40:]
+            else:
+                frame = frame[:24] + struct.pack("<d", 1e9) + frame[32:]
+        sent_ns[k] = time.monotonic_ns()
+        s.send(frame)
+        while True:
+            try:
+                m = s.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            af = unpack_actuator(m) if len(m) == 64 else None
+            if af is not None:
+                seqs.append(af.seq)
+                us.append(af.u_V)
+                sts.append(af.status)
+                t_arr.append(time.monotonic_ns())
+    t_end = time.monotonic() + 0.2
+    while time.monotonic() < t_end:
+        if s.poll(20):
+            af = unpack_actuator(s.recv())
+            seqs.append(af.seq)
+            us.append(af.u_V)
+            sts.append(af.status)
+            t_arr.append(time.monotonic_ns())
+    np.savez(a.out, seq=np.array(seqs, np.int64), u=np.array(us, float).reshape(-1, 2),
+             status=np.array(sts, np.int64), t_arrival_ns=np.array(t_arr, np.int64), sent_ns=sent_ns,
+             n_sent=np.array(n), n_bad=np.array(bad), wall_s=np.array(time.monotonic() - t0))
+    s.close(0)
+    ctx.term()
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="what", required=True)
+    pp = sub.add_parser("plant")
+    pp.add_argument("--bind", required=True)
+    pp.add_argument("--out", required=True)
+    pp.add_argument("--rate", type=float, default=5000.0)
+    pp.add_argument("--duration", type=float, default=3.0)
+    pp.add_argument("--bad-every", type=int, default=0)
+    pp.add_argument("--y-amp", type=float, default=0.01)
+    sys.exit(_plant_main(p.parse_args()))

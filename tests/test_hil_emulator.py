@@ -169,3 +169,14 @@ def test_bad_profile_specs():
         parse_profile("ramp:1:2:3:4")
     with pytest.raises(ProfileError, match="cannot read"):
         parse_profile("/nonexistent/profile.csv")
+
+
+def test_linear_check_reduces_to_the_plant_without_a_controller():
+    from hil._linear import closed_loop_radius
+    from hil.experiments import passive_artifact
+
+    m = build_truth_model()
+    below, above = closed_loop_radius(m, passive_artifact(), [337.0, 3950.0])
+    # the zero controller leaves the sampled plant: stable below the critical load, one real mode > 1 above
+    assert below["radius"] < 1.0 and below["frequency_hz"] == pytest.approx(188.0, abs=2.0)  # first mode at 337 N
+    assert above["radius"] > 1.0 and above["frequency_hz"] == 0.0

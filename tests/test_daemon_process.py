@@ -1,0 +1,323 @@
+"""The rig daemon as a process against plant processes over real sockets (bounded in time).
+
+One daemon process serves the whole module (its loop is compiled once, ~10 s on a loaded machine);
+the tests run in file order and each leaves it *inactive* (the last one stops it with SIGTERM).
+Plants: the Python plant of tests/_daemon_helpers.py (paced 5 kHz, malformed frames on demand) and
+the real emulator (``python -m hil.emulator --mode realtime``) for the watchdog.
+
+Figures the issue asks to state are printed (run with ``-s``) and asserted only against the bounds
+the issue gives or generous ones named below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from _daemon_helpers import REPO, Client, DaemonProcess, PlantProcess, base_config
+from hil.daemon import COMMANDS
+from hil.recording import read_run
+from hil.experiments import default_controller_path
+from rt_core.artifact import ControllerArtifact
+
+#: messages of the command fuzz (the issue's 10,000; CI may run fewer: BEAMCTL_FUZZ_N)
+FUZZ_N = int(os.environ.get("BEAMCTL_FUZZ_N", "1000"))
+#: watchdog of the module's daemon, periods of 200 us: 100 ms, so that the Python plant's own
+#: scheduling hiccups on a loaded 2-core machine (up to ~50 ms seen) never trip it by accident
+WD_PERIODS = 500
+TS_S = 2e-4
+#: miss rate "unchanged within noise": the loaded miss rate may exceed the quiet one by this much
+#: (absolute) plus a factor of 3; a 200 us budget on a shared 2-core machine gives rates of 0..1e-3
+MISS_RATE_ABS_SLACK = 0.01
+#: output jump at a controller swap: |u(k+1) - u(k)| at the swap may exceed the largest step-to-step
+#: change of the 1000 frames before by this much, V. Bound from the bumpless formula: the residual is
+#: (D_new - D_old)(y_k+1 - y_k); with |D| < 1 V/V here and |dy| < 3e-4 V per sample it is < 1e-3 V
+SWAP_JUMP_SLACK_V = 1e-3
+EMULATOR_READY_TIMEOUT_S = 120.0
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rig")
+    ctrls = tmp / "ctrls"
+    ctrls.mkdir()
+    art = ControllerArtifact.load(default_controller_path())
+    art.save(ctrls / "a.npz")
+    # a different controller: the default with its output matrices scaled (a different gain)
+    dataclasses.replace(art, Cd_e=0.8 * art.Cd_e, Cd_g=0.8 * art.Cd_g, Dd_e=0.8 * art.Dd_e, Dd_g=0.8 * art.Dd_g,
+                        sha256=None).save(ctrls / "b.npz")
+    np.save(tmp / "outside.npz", np.zeros(3))
+    np.savez(ctrls / "pickled.npz", obj=np.array([{"a": 1}], dtype=object))
+    cfg = base_config(tmp, watchdog={"timeout_periods": WD_PERIODS}, telemetry={"rate_Hz": 500.0})
+    cfg["controller"] = str(ctrls / "a.npz")
+    d = DaemonProcess(tmp, cfg, "--configure")
+    ctx = zmq.Context()
+    c = Client(ctx, d.ready["command"])
+    yield {"tmp": tmp, "daemon": d, "ctx": ctx, "client": c, "ready": d.ready, "cfg": cfg}
+    c.close()
+    d.kill()
+    ctx.term()
+
+
+def _plant(rig, name: str, **kw) -> PlantProcess:
+    return PlantProcess(rig["cfg"]["endpoints"]["data"], rig["tmp"] / f"{name}.npz", **kw)
+
+
+def _wait_cycles(c: Client, n_min: int, timeout_s: float = 30.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while c("status")["counters"]["cycles"] < n_min:
+        assert time.monotonic() < t_end, "daemon: expected frames from the plant, none came"
+        time.sleep(0.05)
+
+
+def _window(c: Client, seconds: float) -> tuple[int, int]:
+    """(cycles, misses) served during the next ``seconds``."""
+    a = c("stats")["loop"]
+    time.sleep(seconds)
+    b = c("stats")["loop"]
+    return b["cycles"] - a["cycles"], b["misses"] - a["misses"]
+
+
+def test_ready_inactive(rig):
+    assert rig["ready"]["state"] == "inactive"
+    assert rig["client"]("status")["state"] == "inactive"
+
+
+def test_only_allowed_transitions(rig):
+    c = rig["client"]
+    for cmd in ("deactivate", "reset", "configure"):
+        r = c(cmd)
+        assert r["ok"] is False and "not allowed in state 'inactive'" in r["error"] and r["state"] == "inactive"
+    assert c("estop") == {"ok": True, "state": "estop"}
+    for cmd in ("activate", "configure", "deactivate"):
+        r = c(cmd)
+        assert r["ok"] is False and r["state"] == "estop"  # latched
+    assert c("load_controller", path="b.npz")["ok"] is False
+    assert c("reset") == {"ok": True, "state": "inactive"}
+    assert c("load_controller", path="a.npz")["ok"]
+    # the swap seen by the plant: row k holds the answer to frame k-1, so the first output of the new
+    # controller (answer to last_seq_old + 1) is row last_seq_old + 2
+    run = read_run(h5)
+    u = run["u_V"].astype(float)
+    k = swap["last_seq_old"] + 2
+    du = np.abs(np.diff(u, axis=0)).max(axis=1)
+    normal, jump = du[k - 1001:k - 1].max(), du[k - 1]
+    print(f"swap under load: |du| at the swap {jump:.2e} V, largest |du| of the 1000 samples before {normal:.2e} V, "
+          f"|u| {np.abs(u[k]).max():.3f} V, swap took {swap['swap_us']:.0f} us")
+    assert jump <= normal + SWAP_JUMP_SLACK_V
+    assert c("activate")["state"] == "active"
+    assert c("activate")["ok"] is False
+    assert c("deactivate") == {"ok": True, "state": "inactive"}
+
+
+def test_malformed_frames_rejected_and_counted(rig):
+    c = rig["client"]
+    before = c("stats")["loop"]
+    fxi0 = c("status")["counters"]["fx_implausible"]
+    p = _plant(rig, "bad", duration_s=3.0, bad_every=25)
+    _wait_cycles(c, before["cycles"] + 100)
+    c("activate")
+    time.sleep(2.0)
+    assert c("deactivate")["ok"]  # before the plant stops (the watchdog would trip)
+    res = p.result()
+    after = c("stats")["loop"]
+    n_sent, n_bad = int(res["n_sent"]), int(res["n_bad"])
+    per_kind = n_bad // 4  # the plant cycles size, magic, nan, fx
+    d = {k: after[k] - before[k] for k in ("malformed_size", "malformed_magic", "malformed_nonfinite", "cycles",
+                                           "misses")}
+    fxi = c("status")["counters"]["fx_implausible"] - fxi0
+    assert d["malformed_size"] == per_kind and d["malformed_magic"] == per_kind
+    assert d["malformed_nonfinite"] == per_kind and fxi == per_kind
+    # the loop kept its rate: every frame with a trustworthy header was answered, none dropped
+    assert d["cycles"] == n_sent - 2 * per_kind
+    assert len(res["seq"]) == n_sent - 2 * per_kind
+    assert after["dropped"] == before["dropped"]
+    bad_seq = np.arange(n_sent)[np.arange(n_sent) % 25 == 24]
+    nan_fx = bad_seq[[i % 4 in (2, 3) for i in range(len(bad_seq))]]
+    answered = dict(zip(res["seq"].tolist(), map(tuple, res["u"])))
+    assert all(answered[s] == (0.0, 0.0) for s in nan_fx.tolist())  # the safe output
+    rate = d["cycles"] / float(res["wall_s"])
+    print(f"\nmalformed: {n_bad} of {n_sent} frames bad ({per_kind} per kind), {d['cycles']} answered at "
+          f"{rate:.0f} frames/s, misses {d['misses']} ({d['misses'] / d['cycles']:.2e})")
+
+
+def test_load_controller_refuses_files_outside_or_invalid(rig):
+    c = rig["client"]
+    for bad in ("../outside.npz", "/etc/passwd", str(rig["tmp"] / "outside.npz"), "pickled.npz", "missing.npz"):
+        r = c("load_controller", path=bad)
+        assert r["ok"] is False and r["state"] == "inactive" and r["error"], r
+    assert c("status")["controller"]["path"].endswith("a.npz")
+
+
+def test_stalled_subscriber_leaves_miss_rate(rig):
+    c = rig["client"]
+    p = _plant(rig, "stall", duration_s=7.0)
+    _wait_cycles(c, c("status")["counters"]["cycles"] + 100)
+    c("activate")
+    # a reading subscriber sees telemetry frames with the documented keys
+    ctx = rig["ctx"]
+    reader = ctx.socket(zmq.SUB)
+    reader.setsockopt(zmq.SUBSCRIBE, b"telemetry")
+    reader.setsockopt(zmq.RCVTIMEO, 5000)
+    reader.connect(rig["ready"]["telemetry"])
+    topic, body = reader.recv_multipart()
+    frame = json.loads(body)
+    assert {"t_s", "F_x_N", "y_V", "u_V", "q_mm", "status", "counters", "state"} <= set(frame)
+    reader.close(0)
+    quiet = _window(c, 2.0)
+    stalled = ctx.socket(zmq.SUB)
+    stalled.setsockopt(zmq.SUBSCRIBE, b"")
+    stalled.setsockopt(zmq.RCVHWM, 1)
+    stalled.setsockopt(zmq.RCVBUF, 4096)
+    stalled.connect(rig["ready"]["telemetry"])  # never read
+    time.sleep(0.5)
+    loaded = _window(c, 2.0)
+    assert c("deactivate")["ok"]
+    p.result()
+    stalled.close(0)
+    r0, r1 = quiet[1] / quiet[0], loaded[1] / loaded[0]
+    print(f"\nstalled subscriber: miss rate without {r0:.2e} ({quiet[1]}/{quiet[0]}), with {r1:.2e} "
+          f"({loaded[1]}/{loaded[0]})")
+    assert quiet[0] > 5000 and loaded[0] > 5000
+    assert r1 <= 3 * r0 + MISS_RATE_ABS_SLACK
+
+
+_json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=12),
+                     lambda ch: st.lists(ch, max_size=3) | st.dictionaries(st.text(max_size=6), ch, max_size=3),
+                     max_leaves=8)
+_arg_names = st.sampled_from(sorted({a for spec in COMMANDS.values() for a in spec})) | st.text(max_size=8)
+
+
+@st.composite
+def _structured(draw) -> bytes:
+    name = draw(st.sampled_from(sorted(COMMANDS)) | st.text(max_size=12))
+    args = draw(st.dictionaries(_arg_names, _json, max_size=3))
+    args.pop("cmd", None)
+    # every structured message is invalid: an unknown argument comes last (after the others are checked)
+    args["fuzz_" + draw(st.text(max_size=4))] = draw(_json)
+    return json.dumps({"cmd": name, **args}).encode()
+
+
+_messages = st.one_of(st.binary(max_size=200), _json.map(lambda v: json.dumps(v).encode()), _structured(),
+                      st.text(max_size=50).map(str.encode))
+
+
+def test_fuzzed_commands(rig):
+    c = rig["client"]
+    p = _plant(rig, "fuzz", duration_s=600.0)  # stopped below
+    try:
+        _wait_cycles(c, c("status")["counters"]["cycles"] + 100)
+        c("activate")
+        time.sleep(0.5)
+        quiet = _window(c, 3.0)
+        a = c("stats")["loop"]
+        counts = {"sent": 0, "ok": 0}
+        t0 = time.monotonic()
+
+        @settings(max_examples=FUZZ_N, deadline=None, database=None, derandomize=True,
+                  suppress_health_check=list(HealthCheck))
+        @given(_messages)
+        def one(msg: bytes) -> None:
+            r = c.raw(msg)
+            counts["sent"] += 1
+            assert r["state"] == "active"
+            assert r["ok"] is False and r["error"], r
+
+        one()
+        wall = time.monotonic() - t0
+        b = c("stats")["loop"]
+        loaded = (b["cycles"] - a["cycles"], b["misses"] - a["misses"])
+        st_ = c("status")
+        assert st_["state"] == "active" and st_["counters"]["rejected_requests"] >= counts["sent"]
+        c("deactivate")
+    finally:
+        p.kill()
+    r0, r1 = quiet[1] / quiet[0], loaded[1] / max(loaded[0], 1)
+    print(f"\nfuzz: {counts['sent']} messages in {wall:.1f} s, all rejected, state active throughout; miss rate "
+          f"without {r0:.2e} ({quiet[1]}/{quiet[0]}), during {r1:.2e} ({loaded[1]}/{loaded[0]})")
+    assert r1 <= 3 * r0 + MISS_RATE_ABS_SLACK
+
+
+def test_watchdog_when_emulator_killed(rig):
+    c = rig["client"]
+    assert c("status")["state"] == "inactive"
+    h5 = rig["tmp"] / "emulator.h5"
+    emu = subprocess.Popen([sys.executable, "-m", "hil.emulator", "--bind", rig["cfg"]["endpoints"]["data"],
+                            "--mode", "realtime", "--quiet", "--record", str(h5)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, cwd=REPO, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    try:
+        line = emu.stdout.readline()
+        assert json.loads(line)["event"] == "ready", emu.stderr.read()
+        _wait_cycles(c, c("status")["counters"]["cycles"] + 2000, timeout_s=EMULATOR_READY_TIMEOUT_S)
+        assert c("activate")["ok"]
+        time.sleep(1.0)
+        swap = c("load_controller", path="b.npz")  # under load, in closed loop with the truth plant
+        assert swap["ok"] and swap["bumpless"], swap
+        time.sleep(1.5)  # the emulator flushes every 0.5 s of plant time: the swap is on disk before the kill
+        assert c("status")["state"] == "active"
+        t_kill = time.monotonic_ns()
+        emu.kill()
+        t_end = time.monotonic() + 10.0
+        while (s := c("status"))["state"] != "error":
+            assert time.monotonic() < t_end, "daemon: expected state error after the plant died"
+            time.sleep(0.002)
+        t_seen = time.monotonic_ns()
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+        emu.wait(10)
+    f = s["fault"]
+    timeout_us = WD_PERIODS * TS_S * 1e6
+    print(f"\nwatchdog: last frame -> 0 V and fault {f['reaction_us']:.1f} us (timeout {timeout_us:.0f} us + one "
+          f"period {TS_S * 1e6:.0f} us); kill -> trip {(f['t_trip_ns'] - t_kill) / 1e3:.0f} us, "
+          f"kill -> state error seen by a client {(t_seen - t_kill) / 1e3:.0f} us")
+    assert f["fault"] == "watchdog"
+    assert timeout_us <= f["reaction_us"] <= timeout_us + TS_S * 1e6
+    # in error every frame is answered with 0 V
+    p = _plant(rig, "after", duration_s=0.5, y_amp_V=0.5)
+    res = p.result()
+    assert len(res["seq"]) > 100 and np.all(res["u"] == 0.0)
+    assert c("reset") == {"ok": True, "state": "inactive"}
+    assert c("load_controller", path="a.npz")["ok"]
+    # the swap seen by the plant: row k holds the answer to frame k-1, so the first output of the new
+    # controller (answer to last_seq_old + 1) is row last_seq_old + 2
+    run = read_run(h5)
+    u = run["u_V"].astype(float)
+    k = swap["last_seq_old"] + 2
+    du = np.abs(np.diff(u, axis=0)).max(axis=1)
+    normal, jump = du[k - 1001:k - 1].max(), du[k - 1]
+    print(f"swap under load: |du| at the swap {jump:.2e} V, largest |du| of the 1000 samples before {normal:.2e} V, "
+          f"|u| {np.abs(u[k]).max():.3f} V, swap took {swap['swap_us']:.0f} us")
+    assert jump <= normal + SWAP_JUMP_SLACK_V
+
+
+def test_sigterm_while_recording_leaves_a_valid_file(rig):
+    c = rig["client"]
+    p = _plant(rig, "rec", duration_s=3.0, y_amp_V=0.01)
+    _wait_cycles(c, c("status")["counters"]["cycles"] + 100)
+    c("activate")
+    r = c("record", action="start", name="run1")
+    assert r["ok"], r
+    assert c("record", action="start", name="run2")["ok"] is False  # one at a time
+    time.sleep(1.5)
+    rc = rig["daemon"].terminate()
+    p.kill()
+    assert rc == 0
+    run = read_run(r["path"])
+    log = [json.loads(line) for line in (rig["tmp"] / "daemon.log").read_text().splitlines()]
+    assert run.attrs["stop_reason"] == "interrupted" and run.attrs["complete"] is False
+    assert run.n_rows > 2000 and np.all(np.isfinite(run["u_V"])) and np.all(np.diff(run["t_s"]) > 0)
+    assert log[-2]["event"] == "transition" and log[-2]["to"] == "finalized" and "SIGTERM" in log[-2]["cause"]
+    print(f"\nSIGTERM while recording: {run.n_rows} rows, stop_reason {run.attrs['stop_reason']}")

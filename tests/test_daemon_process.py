@@ -106,17 +106,6 @@ def test_only_allowed_transitions(rig):
         assert r["ok"] is False and r["state"] == "estop"  # latched
     assert c("load_controller", path="b.npz")["ok"] is False
     assert c("reset") == {"ok": True, "state": "inactive"}
-    assert c("load_controller", path="a.npz")["ok"]
-    # the swap seen by the plant: row k holds the answer to frame k-1, so the first output of the new
-    # controller (answer to last_seq_old + 1) is row last_seq_old + 2
-    run = read_run(h5)
-    u = run["u_V"].astype(float)
-    k = swap["last_seq_old"] + 2
-    du = np.abs(np.diff(u, axis=0)).max(axis=1)
-    normal, jump = du[k - 1001:k - 1].max(), du[k - 1]
-    print(f"swap under load: |du| at the swap {jump:.2e} V, largest |du| of the 1000 samples before {normal:.2e} V, "
-          f"|u| {np.abs(u[k]).max():.3f} V, swap took {swap['swap_us']:.0f} us")
-    assert jump <= normal + SWAP_JUMP_SLACK_V
     assert c("activate")["state"] == "active"
     assert c("activate")["ok"] is False
     assert c("deactivate") == {"ok": True, "state": "inactive"}

@@ -36,7 +36,10 @@ def main() -> int:
     print("emulator:", emu.stdout.readline().strip()[:100])
     cfg = {"endpoints": {"data": data, "command": f"ipc://{tmp}/cmd", "telemetry": f"ipc://{tmp}/tel"},
            "recording": {"directory": str(args.out.resolve())}, "realtime": {"lock_memory": False},
-           "log": {"file": str(tmp / "daemon.log")}}
+           "log": {"file": str(tmp / "daemon.log")},
+           # 100 ms: on a shared, loaded machine the emulator's own 5 kHz clock can stall for more than the
+           # default 5 ms (a real rig's I/O process should be held to the default)
+           "watchdog": {"timeout_periods": 500}}
     ctx = zmq.Context()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"")

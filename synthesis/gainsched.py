@@ -36,10 +36,10 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
-from synthesis.lmi import SolverChoice, VertexController, reconstruct_vertex, rs_balancing, solve_rs
+from synthesis.lmi import RSSolution, SolverChoice, VertexController, reconstruct_vertex, rs_balancing, solve_rs
 from synthesis.params import DesignParams
 
-__all__ = ["SynthesisOptions", "SynthesisResult", "SynthesisError", "synthesize", "design_coordinates",
+__all__ = ["SynthesisOptions", "SynthesisResult", "SynthesisError", "synthesize", "design_coordinates", "bisect_gamma",
            "balanced_truncation_transform"]
 
 
@@ -185,6 +185,67 @@ def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDA
     return (X_cl + X_cl.T) / 2
 
 
+def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverChoice | None = None,
+                 say: Callable[[str, float], None] | None = None) -> tuple[float, float, "RSSolution", list[dict]]:
+    """Bracket, then bisect (geometrically) the smallest gamma at which :func:`solve_rs` is feasible.
+
+    At most ``options.max_bisections`` feasibility solves. Returns ``(lo, hi, best, log)``:
+    ``hi`` the smallest gamma shown feasible (``best`` its solution), ``lo`` the largest not
+    shown feasible (infeasible or a solver failure), ``log`` one dict per solve.
+
+    Raises
+    ------
+    SynthesisError
+        If no gamma up to 1e6 is feasible within the solve budget.
+    """
+    solver = solver or SolverChoice(options.solver, options.eps)
+    say = say or (lambda msg, frac: None)
+    log: list[dict] = []
+
+    def attempt(g: float) -> RSSolution:
+        sol = solve_rs(verts, g, beta_max=options.beta_max, solver=solver)
+        log.append({"gamma": g, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds})
+        return sol
+
+    g = options.gamma_start
+    best = attempt(g)
+    lo, hi = 0.0, math.inf
+    n_solves = 1
+    if best.feasible:
+        hi = g
+        while n_solves < options.max_bisections:  # search down for a level not shown feasible
+            g /= 4.0
+            sol = attempt(g)
+            n_solves += 1
+            if not sol.feasible:
+                lo = g
+                break
+            hi, best = g, sol
+    else:
+        lo = g
+        while n_solves < options.max_bisections and g < 1e6:
+            g *= 4.0
+            sol = attempt(g)
+            n_solves += 1
+            say(f"bracketing: gamma {g:.4g} {'feasible' if sol.feasible else 'not feasible'}", 0.1)
+            if sol.feasible:
+                hi, best = g, sol
+                break
+            lo = g
+    if not math.isfinite(hi):
+        raise SynthesisError(f"no feasible gamma found up to {g:.3g} ({n_solves} solves); last: {log[-1]}")
+    while n_solves < options.max_bisections and lo > 0 and hi / lo > 1 + options.gamma_rtol:
+        mid = math.sqrt(lo * hi)
+        sol = attempt(mid)
+        n_solves += 1
+        if sol.feasible:
+            hi, best = mid, sol
+        else:
+            lo = mid
+        say(f"bisection: gamma in [{lo:.4g}, {hi:.4g}]", 0.1 + 0.6 * min(1.0, n_solves / 12.0))
+    return lo, hi, best, log
+
+
 def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisOptions = SynthesisOptions(),
                progress: Callable[[str, float], None] | None = None) -> SynthesisResult:
     """Gain-scheduled H-inf synthesis at the two load vertices (paper section 4.3).
@@ -219,50 +280,7 @@ def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisO
 
     # --- bracket and bisect gamma on the feasibility problem ---
     t0 = time.perf_counter()
-    log: list[dict] = []
-
-    def attempt(g: float):
-        sol = solve_rs(verts, g, beta_max=options.beta_max, solver=solver)
-        log.append({"gamma": g, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds})
-        return sol
-
-    g = options.gamma_start
-    best = attempt(g)
-    lo, hi = 0.0, math.inf
-    n_solves = 1
-    if best.feasible:
-        hi = g
-        while n_solves < options.max_bisections:  # search down for an infeasible level
-            g /= 4.0
-            sol = attempt(g)
-            n_solves += 1
-            if not sol.feasible:
-                lo = g
-                break
-            hi, best = g, sol
-    else:
-        lo = g
-        while n_solves < options.max_bisections and g < 1e6:
-            g *= 4.0
-            sol = attempt(g)
-            n_solves += 1
-            say(f"bracketing: gamma {g:.4g} {'feasible' if sol.feasible else 'not feasible'}", 0.1)
-            if sol.feasible:
-                hi, best = g, sol
-                break
-            lo = g
-    if not math.isfinite(hi):
-        raise SynthesisError(f"no feasible gamma found up to {g:.3g} ({n_solves} solves); last status {log[-1]}")
-    while n_solves < options.max_bisections and lo > 0 and hi / lo > 1 + options.gamma_rtol:
-        mid = math.sqrt(lo * hi)
-        sol = attempt(mid)
-        n_solves += 1
-        if sol.feasible:
-            hi, best = mid, sol
-        else:
-            lo = mid
-        frac = 0.1 + 0.6 * min(1.0, n_solves / 12.0)
-        say(f"bisection: gamma in [{lo:.4g}, {hi:.4g}]", frac)
+    lo, hi, best, log = bisect_gamma(verts, options, solver, say)
     seconds["bisection"] = time.perf_counter() - t0
 
     # --- back-off with conditioning constraints: R S >= alpha^2 I, R, S <= beta I ---

@@ -23,6 +23,7 @@ back through ``rt_core.artifact`` and checked against the **unreduced** weighted
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Any, Callable
@@ -40,7 +41,7 @@ from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
 from synthesis.params import DesignParams
 
-__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7"]
+__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas"]
 
 #: Relative accuracy asked of the H-inf norm computation.
 HINF_RTOL = 1e-6
@@ -121,6 +122,16 @@ def _lti_gamma(v: Vertex, omega_0: float, y_scale: float, T: NDArray) -> float:
     return float(gam)
 
 
+@functools.lru_cache(maxsize=8)
+def lti_vertex_gammas(design: DesignParams, F_x_min: float, F_x_max: float,
+                      omega_0: float = 2 * math.pi * 400.0) -> tuple[float, float]:
+    """python-control ``hinfsyn`` gamma of the one-channel weighted plant at both vertices (cached)."""
+    gp1 = build_generalized_plant(design, 1)
+    y_scale = float(np.abs(gp1.D21).max())
+    T, _ = balanced_truncation_transform(gp1.at(F_x_min).scaled(omega_0, y_scale))
+    return tuple(_lti_gamma(gp1.at(F), omega_0, y_scale, T) for F in (F_x_min, F_x_max))
+
+
 def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: int = 60, f_max_hz: float = 500.0,
                     certificate_margin: float = 1.01, solver: str = "clarabel",
                     omega_0: float = 2 * math.pi * 400.0,
@@ -197,10 +208,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
 
     # --- LTI lower bounds at the vertices ---
     t0 = time.perf_counter()
-    gp1 = gp if n_ch == 1 else build_generalized_plant(design, 1)
-    y_scale = float(np.abs(gp1.D21).max())
-    T, _ = balanced_truncation_transform(gp1.at(art.F_x_min).scaled(omega_0, y_scale))
-    lti = [_lti_gamma(gp1.at(F), omega_0, y_scale, T) for F in (art.F_x_min, art.F_x_max)]
+    lti = list(lti_vertex_gammas(design, art.F_x_min, art.F_x_max, omega_0))
     out["lti_vertex_gamma"] = lti
     out["conservatism"] = float(art.gamma / max(lti))
     out["seconds_lti"] = time.perf_counter() - t0
@@ -218,7 +226,9 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     cert: dict[str, Any] = {"gamma": g_cert}
     dm = art.meta.get("design_model")
     certified = False
-    if dm is not None and channels is not None and identical:
+    if not out["stable_continuous"]:
+        cert["error"] = "skipped: a frozen closed loop is unstable, no quadratic certificate can exist"
+    elif dm is not None and channels is not None and identical:
         W, V, X_cl = (np.asarray(dm[k], dtype=float) for k in ("W", "V", "X_cl"))
         w0, ys = float(dm["omega_0"]), float(dm["y_scale"])
         gp1 = build_generalized_plant(design, 1)

@@ -1,0 +1,256 @@
+"""Polytopic H-inf synthesis, discretisation, export and verification (issue 3).
+
+Invariants, not realisations: solver statuses, LMI residuals, gamma bounds, closed-loop
+stability, independently computed norms. Controller matrices are never compared entry
+by entry (they are not unique).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import control
+import numpy as np
+import pytest
+
+from hil.cli import main as beamctl
+from rt_core.artifact import ControllerArtifact
+from synthesis.discretize import tustin
+from synthesis.export import DEFAULT_ARTIFACT, build_artifact
+from synthesis.gainsched import (SynthesisError, SynthesisOptions, bisect_gamma, design_coordinates, synthesize)
+from synthesis.genplant import build_generalized_plant
+from synthesis.lmi import SolverChoice, closed_loop, rs_residual, solve_rs
+from synthesis.model.lti import freqresp
+from synthesis.params import DesignParams, WeightParams
+from synthesis.verify import hinf_norm, verify_artifact
+from synthesis.weights import weight_eq46
+
+# The issue: the LMI gamma at a single vertex equals hinfsyn's within 1 %; the one-channel
+# and 2x2 formulations agree within 1 %.
+GAMMA_REL_TOL = 0.01
+# Bisection resolution used in the comparisons: well inside GAMMA_REL_TOL.
+FINE_RTOL = 0.002
+# Tustin with exact arithmetic reproduces K_c(j c tan(w Ts/2)); only round-off remains.
+TUSTIN_REL_TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def design() -> DesignParams:
+    return DesignParams()
+
+
+@pytest.fixture(scope="module")
+def result(design):
+    return synthesize(design)
+
+
+def _hinfsyn_gamma(v) -> float:
+    P = control.ss(v.A, np.hstack([v.B1, v.B2]), np.vstack([v.C1, v.C2]),
+                   np.block([[v.D11, v.D12], [v.D21, np.zeros((v.C2.shape[0], v.B2.shape[1]))]]))
+    return float(control.hinfsyn(P, v.C2.shape[0], v.B2.shape[1])[2])
+
+
+def test_weights_have_the_documented_gains():
+    w = WeightParams()
+    for a, b, p in ((w.W_n_a, w.W_n_b, w.W_n_p), (w.W_y_a, w.W_y_b, w.W_y_p)):
+        W = weight_eq46(a, b, p, 2 * np.pi * 400)
+        H = np.abs(freqresp(W.A, W.B, W.C, W.D, np.array([0.0, 1e9]))[:, 0, 0])
+        assert H[0] == pytest.approx(1 / a, rel=1e-9)
+        assert H[1] == pytest.approx(1 / b, rel=1e-6)
+
+
+def test_generalized_plant_is_affine_with_constant_input_output_matrices(design):
+    gp = build_generalized_plant(design, 2)
+    v0, v1 = gp.vertices()
+    for name in ("B1", "B2", "C1", "C2", "D11", "D12", "D21"):
+        np.testing.assert_array_equal(getattr(v0, name), getattr(v1, name))
+    mid = gp.at(0.5 * (gp.F_x_min + gp.F_x_max))
+    np.testing.assert_allclose(mid.A, 0.5 * (v0.A + v1.A), rtol=0, atol=1e-9)
+    # D12 and D21 full rank: the regular H-inf problem
+    assert np.linalg.matrix_rank(v0.D12) == 2 and np.linalg.matrix_rank(v0.D21) == 2
+
+
+def test_single_vertex_lmi_gamma_equals_hinfsyn(design):
+    gp = build_generalized_plant(design, 1)
+    verts, _ = design_coordinates(gp, SynthesisOptions())
+    for v in verts:
+        lo, hi, best, _ = bisect_gamma([v], SynthesisOptions(gamma_rtol=FINE_RTOL, gamma_start=0.5))
+        ref = _hinfsyn_gamma(v)
+        assert hi == pytest.approx(ref, rel=GAMMA_REL_TOL), (lo, hi, ref)
+        assert rs_residual([v], hi, best.R, best.S) < 0
+
+
+def test_polytopic_gamma_is_never_below_the_vertex_gammas(design, result):
+    gp = build_generalized_plant(design, 1)
+    verts, _ = design_coordinates(gp, SynthesisOptions())
+    vertex_gammas = [_hinfsyn_gamma(v) for v in verts]
+    assert result.gamma_infeasible >= max(vertex_gammas) * (1 - GAMMA_REL_TOL) or \
+        result.gamma_bisection >= max(vertex_gammas)
+    assert result.gamma_bisection >= max(vertex_gammas)
+    assert result.gamma >= result.gamma_bisection
+
+
+def test_synthesis_result_invariants(result):
+    assert result.status in ("optimal", "verified_inaccurate")
+    assert all(k.residual < 0 for k in result.controllers)      # vertex BRLs hold a posteriori
+    assert result.gamma == pytest.approx(result.options.backoff * result.gamma_bisection)
+    assert result.order == result.design_order
+    assert result.sigma_RS[0] >= result.options.alpha * (1 - 1e-6)  # R S >= alpha^2 enforced
+    assert np.isfinite(result.cond_I_minus_XY) and result.cond_I_minus_XY < 1e10
+
+
+def test_frozen_loops_on_the_unreduced_plant_are_stable_and_within_gamma(design, result):
+    gp = build_generalized_plant(design, 1)
+    aff = result.affine()
+    for F in np.linspace(gp.F_x_min, gp.F_x_max, 9):
+        K = [aff[f"{n}_e"] + F * aff[f"{n}_g"] for n in "ABCD"]
+        A, B, C, D = closed_loop(gp.at(F), *K)
+        assert np.linalg.eigvals(A).real.max() < 0
+        assert hinf_norm(A, B, C, D) <= result.gamma
+
+
+def test_hinf_norm_agrees_with_a_frequency_sweep(design, result):
+    # the norm routine against a dense sweep: the sweep can only be lower (it samples)
+    gp = build_generalized_plant(design, 1)
+    aff = result.affine()
+    F = 3000.0
+    K = [aff[f"{n}_e"] + F * aff[f"{n}_g"] for n in "ABCD"]
+    A, B, C, D = closed_loop(gp.at(F), *K)
+    f = np.geomspace(0.01, 1e5, 4000)
+    sweep = np.linalg.norm(freqresp(A, B, C, D, 2 * np.pi * f), ord=2, axis=(1, 2)).max()
+    norm = hinf_norm(A, B, C, D)
+    assert sweep <= norm * (1 + 1e-6)
+    assert sweep >= 0.95 * norm
+
+
+def test_one_channel_matches_the_full_two_by_two_problem(design):
+    # The 2x2 problem is block diagonal, so it is feasible exactly where the one-channel
+    # problem is. Near the optimum the solver's "not feasible" is unreliable (failures), so
+    # compare the smallest *feasible* levels found: bisect the one-channel problem finely,
+    # then bisect the 2x2 problem a few steps below it and re-test every 2x2-feasible level
+    # on one channel. Both smallest feasible levels must agree within 1 %.
+    opts = SynthesisOptions(gamma_rtol=FINE_RTOL)
+    v1 = design_coordinates(build_generalized_plant(design, 1), opts)[0]
+    v2 = design_coordinates(build_generalized_plant(design, 2), opts)[0]
+    _, hi1, _, _ = bisect_gamma(v1, opts)
+    lo, hi = 0.95 * hi1, hi1 * (1 + GAMMA_REL_TOL / 2)
+    assert solve_rs(v2, hi, beta_max=opts.beta_max).feasible
+    g2 = hi
+    for _ in range(3):
+        mid = math.sqrt(lo * hi)
+        if solve_rs(v2, mid, beta_max=opts.beta_max).feasible:
+            hi = g2 = mid
+            if solve_rs(v1, mid, beta_max=opts.beta_max).feasible:
+                hi1 = min(hi1, mid)
+        else:
+            lo = mid
+    assert g2 == pytest.approx(hi1, rel=GAMMA_REL_TOL), (hi1, g2)
+
+
+def test_tustin_reproduces_the_continuous_response_at_the_warped_frequency():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(5, 5)) - 6 * np.eye(5)
+    B, C, D = rng.normal(size=(5, 2)), rng.normal(size=(2, 5)), rng.normal(size=(2, 2))
+    Ts = 2e-4
+    for pw in (None, 150.0):
+        Ad, Bd, Cd, Dd = tustin(A, B, C, D, Ts, pw)
+        c = 2 / Ts if pw is None else 2 * np.pi * pw / np.tan(np.pi * pw * Ts)
+        for f in (10.0, 300.0, 2000.0):
+            z = np.exp(2j * np.pi * f * Ts)
+            Hd = Cd @ np.linalg.solve(z * np.eye(5) - Ad, Bd) + Dd
+            Hc = freqresp(A, B, C, D, np.array([c * np.tan(np.pi * f * Ts)]))[0]
+            np.testing.assert_allclose(Hd, Hc, rtol=TUSTIN_REL_TOL, atol=1e-12)
+
+
+def test_artifact_round_trip_and_metadata(tmp_path, design, result):
+    art, disc = build_artifact(result, design)
+    path = art.save(tmp_path / "k.npz")
+    back = ControllerArtifact.load(path)
+    assert back == art or all(np.array_equal(getattr(back, k), getattr(art, k)) for k in ("A_e", "Ad_g", "Lw_e"))
+    assert back.n_states == 2 * result.order and back.n_y == 2 and back.n_u == 2
+    assert back.Ts == pytest.approx(1 / 5000)
+    assert back.meta["u_limit_V"] == pytest.approx(75.0 / 30.0)
+    assert back.meta["format_version"] == 1 and back.meta["solver"] == "clarabel"
+    # discrete matrices interpolate affinely through the Tustin vertices
+    for F in (back.F_x_min, back.F_x_max):
+        Ad, Bd, Cd, Dd = back.discrete_at(F)
+        ref = tustin(*back.continuous_at(F), back.Ts)
+        np.testing.assert_allclose(Ad, ref[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(Dd, ref[3], rtol=1e-9, atol=1e-12)
+
+
+def test_shipped_artifact_is_reproduced_by_synthesize(result):
+    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    # same parameters, same algorithm: same gamma (bisection decisions are deterministic up to solver threads)
+    assert shipped.gamma == pytest.approx(result.gamma, rel=1e-3)
+    assert shipped.n_states == 2 * result.order
+
+
+def test_verify_rejects_a_destabilising_controller(tmp_path, design, result):
+    art, _ = build_artifact(result, design)
+    flipped = ControllerArtifact(**{**{k: getattr(art, k) for k in art.__dataclass_fields__ if k != "sha256"},
+                                    "D_e": -art.D_e, "D_g": -art.D_g, "C_e": -art.C_e, "C_g": -art.C_g,
+                                    "Dd_e": -art.Dd_e, "Dd_g": -art.Dd_g, "Cd_e": -art.Cd_e, "Cd_g": -art.Cd_g})
+    rep = verify_artifact(flipped, design, n_loads=5)
+    assert not rep["passed"]
+    assert not rep["stable_continuous"]
+
+
+def test_cli_synthesize_and_verify_the_shipped_artifact(tmp_path, capsys):
+    out = tmp_path / "k.npz"
+    assert beamctl(["synthesize", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("gamma", "solver", "status", "seconds", "order", "artifact"):
+        assert key in summary
+    assert summary["order"] == 2 * summary["order_per_channel"] and math.isfinite(summary["gamma"])
+    assert ControllerArtifact.load(out).gamma == pytest.approx(summary["gamma"])
+    # the shipped controller passes every check (exit status 0 means passed)
+    assert beamctl(["verify", str(DEFAULT_ARTIFACT), "--loads", "50", "--json", "--plot", str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    for key in ("gamma", "max_frozen_hinf", "stable_continuous", "stable_discrete", "lti_vertex_gamma",
+                "conservatism", "quadratic_certificate", "discretization_mismatch", "controller_poles_max_hz"):
+        assert key in rep
+    assert rep["passed"]
+    assert rep["max_frozen_hinf"] <= rep["gamma"] * (1 + 1e-3)
+    assert rep["stable_continuous"] and rep["stable_discrete"] and rep["quadratic_certificate"]
+    assert len(rep["frozen_hinf"]) == 50
+    assert rep["conservatism"] >= 1.0          # the quadratic design cannot beat the LTI bounds
+    assert rep["anti_windup_spectral_radius_max"] < 1.0
+    assert (tmp_path / "fig7_disturbance_response.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["verify", "/nonexistent/k.npz"], "cannot use artifact"),
+    (["verify", "__CORRUPT__"], "cannot use artifact"),
+    (["verify", str(DEFAULT_ARTIFACT), "--loads", "1"], "--loads must be >= 2"),
+    (["synthesize", "--out", "__DIR__"], "is a directory"),
+])
+def test_cli_bad_input(tmp_path, capsys, argv, fragment):
+    corrupt = tmp_path / "bad.npz"
+    corrupt.write_bytes(b"PK\x03\x04 not really a zip")
+    argv = [str(corrupt) if a == "__CORRUPT__" else str(tmp_path) if a == "__DIR__" else a for a in argv]
+    assert beamctl(argv) == 2
+    assert fragment in capsys.readouterr().err
+
+
+def test_cli_rejects_unknown_solver(capsys):
+    with pytest.raises(SystemExit) as exc:
+        beamctl(["synthesize", "--solver", "mosek"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="backoff"):
+        SynthesisOptions(backoff=0.5)
+    with pytest.raises(ValueError, match="solver must be one of"):
+        SolverChoice("mosek")
+    with pytest.raises(ValueError, match="alpha"):
+        SynthesisOptions(alpha=0.5)
+
+
+def test_infeasible_budget_raises(design):
+    # with a single solve allowed and a start far below the optimum, no feasible gamma is found
+    with pytest.raises(SynthesisError, match="no feasible gamma"):
+        synthesize(design, options=SynthesisOptions(max_bisections=1, gamma_start=1e-3))

@@ -41,7 +41,7 @@ from synthesis.model.electrical import reconstruction_filter, strain_amplifier_f
 from synthesis.model.fe import PlaneFE, build_plane_fe
 from synthesis.model.lti import SS
 from synthesis.model.modal import build_modal_model
-from synthesis.params import ModelParams, ParameterError, _from_mapping, _p, _validate_fields
+from synthesis.params import ModelParams, ParameterError, declare as _p, from_mapping as _from_mapping, validate_fields as _validate_fields
 
 __all__ = ["PlantParams", "PlantConfig", "TruthModel", "build_truth_model", "load_plant_config",
            "DEFAULT_PLANT_PARAMS", "RK4_OMEGA_H_MAX"]

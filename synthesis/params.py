@@ -35,6 +35,9 @@ __all__ = [
     "DesignParams",
     "load_params",
     "G_PER_T",
+    "declare",
+    "validate_fields",
+    "from_mapping",
 ]
 
 #: grams per tonne: the one conversion from the paper's g and g/mm^3 to the model's t.
@@ -45,9 +48,13 @@ class ParameterError(ValueError):
     """A parameter is unknown, of the wrong type, non-finite or out of its accepted range."""
 
 
-def _p(default: float | int, unit: str, lo: float, hi: float = math.inf, *,
+def declare(default: float | int, unit: str, lo: float, hi: float = math.inf, *,
        lo_open: bool = False, integer: bool = False, doc: str = "") -> Any:
-    """Declare one parameter: default, unit and the accepted interval [lo, hi] (or (lo, hi])."""
+    """Declare one parameter (a dataclass field): default, unit and the accepted interval [lo, hi] (or (lo, hi]).
+
+    Used by every parameter set of beamctl (model, weights, the hil plant), so that one
+    validator (:func:`validate_fields`) and one mapping loader (:func:`from_mapping`) serve all.
+    """
     return field(default=default, metadata=dict(unit=unit, lo=lo, hi=hi, lo_open=lo_open,
                                                 integer=integer, doc=doc))
 
@@ -59,7 +66,8 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return f"{kind} in {lo_br}{meta['lo']!r}, {hi} {meta['unit']}".rstrip()
 
 
-def _validate_fields(obj: Any, section: str) -> None:
+def validate_fields(obj: Any, section: str) -> None:
+    """Validate every declared field of a dataclass instance; raise ParameterError naming the key."""
     for f in dataclasses.fields(obj):
         meta = f.metadata
         if "unit" not in meta:
@@ -80,7 +88,8 @@ def _validate_fields(obj: Any, section: str) -> None:
             object.__setattr__(obj, f.name, float(value))
 
 
-def _from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
+def from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
+    """Construct a declared dataclass from a mapping; unknown keys raise ParameterError listing the accepted ones."""
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - known)
     if unknown:
@@ -99,52 +108,52 @@ class ModelParams:
     """
 
     # --- beam-column (section 2) ---
-    l_b: float = _p(400.0, "mm", 0.0, lo_open=True, doc="beam-column length between supports A and B")
-    r_b: float = _p(4.0, "mm", 0.0, lo_open=True, doc="radius of the solid circular cross-section")
-    E_b: float = _p(71.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the beam (EN AW-7075)")
-    rho_b: float = _p(2.85e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the beam")
+    l_b: float = declare(400.0, "mm", 0.0, lo_open=True, doc="beam-column length between supports A and B")
+    r_b: float = declare(4.0, "mm", 0.0, lo_open=True, doc="radius of the solid circular cross-section")
+    E_b: float = declare(71.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the beam (EN AW-7075)")
+    rho_b: float = declare(2.85e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the beam")
     # --- axial extensions (section 2) ---
-    l_ext: float = _p(8.9, "mm", 0.0, lo_open=True, doc="length of each axial extension")
-    b_ext: float = _p(6.0, "mm", 0.0, lo_open=True, doc="edge length of the square extension section")
-    E_ext: float = _p(210.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the extensions (1.4301)")
-    rho_ext: float = _p(7.81e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the extensions")
+    l_ext: float = declare(8.9, "mm", 0.0, lo_open=True, doc="length of each axial extension")
+    b_ext: float = declare(6.0, "mm", 0.0, lo_open=True, doc="edge length of the square extension section")
+    E_ext: float = declare(210.0e3, "N/mm^2", 0.0, lo_open=True, doc="Young's modulus of the extensions (1.4301)")
+    rho_ext: float = declare(7.81e-3, "g/mm^3", 0.0, lo_open=True, doc="density of the extensions")
     # --- discrete masses and springs (section 3.1) ---
-    m_s: float = _p(7.0, "g", 0.0, doc="sensor mass (strain gauges, cables) at x_s, lateral DOFs")
-    k_s: float = _p(6.2, "N/mm", 0.0, doc="sensor cable stiffness at x_s, lateral DOFs")
-    k_p: float = _p(29.5e3, "N/mm", 0.0, doc="short-circuited stack actuator stiffness at nodes 1 and N (K_e only)")
-    Theta: float = _p(5.0, "N/V", 0.0, lo_open=True, doc="actuator force per volt (eq. 5)")
-    k_l_e: float = _p(83.2e3, "N/mm", 0.0, lo_open=True, doc="lateral support stiffness, unloaded part (eq. 3)")
-    k_l_g: float = _p(22.1, "1/mm", 0.0, doc="lateral support stiffening per newton of axial load (eq. 3)")
-    k_r_e: float = _p(499.4e3, "N mm/rad", 0.0, doc="rotational support stiffness, unloaded part (eq. 3)")
-    k_r_g: float = _p(63.9, "mm/rad", 0.0, doc="rotational support stiffening per newton of axial load (eq. 3)")
-    zeta_1: float = _p(6.3e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 1 (eq. 2)")
-    zeta_3: float = _p(6.2e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 3 (eq. 2)")
-    n_elements: int = _p(32, "", 2, 2000, integer=True,
+    m_s: float = declare(7.0, "g", 0.0, doc="sensor mass (strain gauges, cables) at x_s, lateral DOFs")
+    k_s: float = declare(6.2, "N/mm", 0.0, doc="sensor cable stiffness at x_s, lateral DOFs")
+    k_p: float = declare(29.5e3, "N/mm", 0.0, doc="short-circuited stack actuator stiffness at nodes 1 and N (K_e only)")
+    Theta: float = declare(5.0, "N/V", 0.0, lo_open=True, doc="actuator force per volt (eq. 5)")
+    k_l_e: float = declare(83.2e3, "N/mm", 0.0, lo_open=True, doc="lateral support stiffness, unloaded part (eq. 3)")
+    k_l_g: float = declare(22.1, "1/mm", 0.0, doc="lateral support stiffening per newton of axial load (eq. 3)")
+    k_r_e: float = declare(499.4e3, "N mm/rad", 0.0, doc="rotational support stiffness, unloaded part (eq. 3)")
+    k_r_g: float = declare(63.9, "mm/rad", 0.0, doc="rotational support stiffening per newton of axial load (eq. 3)")
+    zeta_1: float = declare(6.3e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 1 (eq. 2)")
+    zeta_3: float = declare(6.2e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 3 (eq. 2)")
+    n_elements: int = declare(32, "", 2, 2000, integer=True,
                          doc="Euler-Bernoulli elements on the beam (even: a node at x_s = l_b/2)")
     # --- loads (sections 2, 3.2) ---
-    F_x_m: float = _p(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
-    F_x_min: float = _p(337.0, "N", 0.0, doc="lower vertex of the axial load range")
-    F_x_max: float = _p(5000.0, "N", 0.0, lo_open=True, doc="upper vertex of the axial load range")
+    F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
+    F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")
+    F_x_max: float = declare(5000.0, "N", 0.0, lo_open=True, doc="upper vertex of the axial load range")
     # --- electrical components (section 3.3) ---
-    G_pa: float = _p(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")
-    V_p_limit_V: float = _p(75.0, "V", 0.0, lo_open=True,
+    G_pa: float = declare(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")
+    V_p_limit_V: float = declare(75.0, "V", 0.0, lo_open=True,
                             doc="actuator voltage limit +-V_p at the stacks (not given in the paper: our choice, "
                                 "P-887 stacks run -30..+120 V, a symmetric swing around a +45 V bias)")
-    G_sg: float = _p(2.0e4, "V/1", 0.0, lo_open=True, doc="strain gauge amplifier gain (V per unit strain)")
-    rf_order: int = _p(6, "", 1, 12, integer=True, doc="order of the elliptic reconstruction filter")
-    rf_cutoff_hz: float = _p(2200.0, "Hz", 0.0, lo_open=True, doc="reconstruction filter cut-off (passband edge)")
-    rf_ripple_db: float = _p(0.1, "dB", 0.0, 3.0, lo_open=True,
+    G_sg: float = declare(2.0e4, "V/1", 0.0, lo_open=True, doc="strain gauge amplifier gain (V per unit strain)")
+    rf_order: int = declare(6, "", 1, 12, integer=True, doc="order of the elliptic reconstruction filter")
+    rf_cutoff_hz: float = declare(2200.0, "Hz", 0.0, lo_open=True, doc="reconstruction filter cut-off (passband edge)")
+    rf_ripple_db: float = declare(0.1, "dB", 0.0, 3.0, lo_open=True,
                              doc="reconstruction filter passband ripple (not given in the paper: our choice)")
-    rf_attenuation_db: float = _p(60.0, "dB", 10.0, 120.0,
+    rf_attenuation_db: float = declare(60.0, "dB", 10.0, 120.0,
                                   doc="reconstruction filter stopband attenuation (not given in the paper: our choice)")
-    sg_order: int = _p(7, "", 1, 12, integer=True, doc="order of the strain gauge amplifier's Butterworth low-pass")
-    sg_cutoff_hz: float = _p(2000.0, "Hz", 0.0, lo_open=True, doc="strain gauge amplifier low-pass cut-off")
-    f_s: float = _p(5000.0, "Hz", 0.0, lo_open=True, doc="sampling rate of the real-time platform")
-    delay_samples: float = _p(1.5, "samples", 0.0, 100.0, doc="input-output delay of the real-time platform")
-    pade_order: int = _p(2, "", 0, 10, integer=True, doc="order of the Pade approximation of the delay (0: none)")
+    sg_order: int = declare(7, "", 1, 12, integer=True, doc="order of the strain gauge amplifier's Butterworth low-pass")
+    sg_cutoff_hz: float = declare(2000.0, "Hz", 0.0, lo_open=True, doc="strain gauge amplifier low-pass cut-off")
+    f_s: float = declare(5000.0, "Hz", 0.0, lo_open=True, doc="sampling rate of the real-time platform")
+    delay_samples: float = declare(1.5, "samples", 0.0, 100.0, doc="input-output delay of the real-time platform")
+    pade_order: int = declare(2, "", 0, 10, integer=True, doc="order of the Pade approximation of the delay (0: none)")
 
     def __post_init__(self) -> None:
-        _validate_fields(self, "")
+        validate_fields(self, "")
         if self.n_elements % 2:
             raise ParameterError(f"parameter 'n_elements': expected an even integer (a FE node is needed at "
                                  f"x_s = l_b/2), got {self.n_elements}")
@@ -194,7 +203,7 @@ class ModelParams:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ModelParams":
         """Build from a mapping of parameter keys; unknown keys raise :class:`ParameterError`."""
-        return _from_mapping(cls, data, "")
+        return from_mapping(cls, data, "")
 
     def replace(self, **changes: Any) -> "ModelParams":
         """A copy with some parameters changed (validated again)."""
@@ -217,24 +226,24 @@ class WeightParams:
     ``|W(inf)| = 1/b``; the cut-offs are given in Hz here (w_c = 2 pi f_c).
     """
 
-    W_d: float = _p(2.2, "N mm", 0.0, lo_open=True, doc="constant disturbance weight (eq. 45)")
-    W_u: float = _p(1.0, "1/V", 0.0, lo_open=True, doc="constant control weight (eq. 45)")
-    W_n_a: float = _p(1600.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(0)|")
-    W_n_b: float = _p(1.0 / 75.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(inf)|")
-    W_n_p: int = _p(4, "", 1, 8, integer=True, doc="noise weight order")
-    W_n_fc_hz: float = _p(400.0, "Hz", 0.0, lo_open=True, doc="noise weight cut-off")
-    W_y_a: float = _p(1.0 / 1000.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(0)|")
-    W_y_b: float = _p(5.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(inf)|")
-    W_y_p: int = _p(1, "", 1, 8, integer=True, doc="output weight order")
-    W_y_fc_hz: float = _p(400.0, "Hz", 0.0, lo_open=True, doc="output weight cut-off")
+    W_d: float = declare(2.2, "N mm", 0.0, lo_open=True, doc="constant disturbance weight (eq. 45)")
+    W_u: float = declare(1.0, "1/V", 0.0, lo_open=True, doc="constant control weight (eq. 45)")
+    W_n_a: float = declare(1600.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(0)|")
+    W_n_b: float = declare(1.0 / 75.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(inf)|")
+    W_n_p: int = declare(4, "", 1, 8, integer=True, doc="noise weight order")
+    W_n_fc_hz: float = declare(400.0, "Hz", 0.0, lo_open=True, doc="noise weight cut-off")
+    W_y_a: float = declare(1.0 / 1000.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(0)|")
+    W_y_b: float = declare(5.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(inf)|")
+    W_y_p: int = declare(1, "", 1, 8, integer=True, doc="output weight order")
+    W_y_fc_hz: float = declare(400.0, "Hz", 0.0, lo_open=True, doc="output weight cut-off")
 
     def __post_init__(self) -> None:
-        _validate_fields(self, "weights.")
+        validate_fields(self, "weights.")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "WeightParams":
         """Build from the ``[weights]`` mapping; unknown keys raise :class:`ParameterError`."""
-        return _from_mapping(cls, data, "weights.")
+        return from_mapping(cls, data, "weights.")
 
     def to_dict(self) -> dict[str, float | int]:
         return dataclasses.asdict(self)

@@ -66,7 +66,12 @@ def test_smoke_run_writes_sane_json(tmp_path):
     for key in positive:
         v = _get(res, key)
         assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (key, v)
-    assert _get(res, "step.order") == 44
+    from rt_core.artifact import ControllerArtifact
+    from synthesis.export import DEFAULT_ARTIFACT
+
+    # the benchmark steps the shipped controller when it exists, else a random 44-state one
+    expected = ControllerArtifact.load(DEFAULT_ARTIFACT).n_states if DEFAULT_ARTIFACT.exists() else 44
+    assert _get(res, "step.order") == expected
     assert _get(res, "paced.misses") >= 0 and 0.0 <= _get(res, "paced.miss_rate") <= 1.0
     assert _get(res, "step.allocation.allocations_per_step") == 0  # nothing allocated in the step
     assert _get(res, "paced.png").endswith(".png") and (tmp_path / "bench_paced.png").stat().st_size > 0

@@ -1,0 +1,103 @@
+"""Synthesis benchmark: wall time and gamma of the polytopic H-inf synthesis, side by side.
+
+Formulations: one channel (the shipped route: y synthesised, z identical) and the full
+2x2 problem; solvers Clarabel and SCS; all in one process on the same parameters. Each
+case runs :func:`synthesis.gainsched.synthesize` and then :func:`synthesis.verify.verify_artifact`
+on its artifact, and reports seconds for both, gamma, the bisection level and whether
+verification passed. A case that fails reports its error instead of stopping the run.
+
+Usage::
+
+    python -m benchmarks.synthesis_bench [--quick] [--json PATH] [--cases 1:clarabel,2:clarabel,1:scs,2:scs]
+
+``--quick`` loosens the bisection tolerance to 5 % (fewer solves) and verifies on 20 loads.
+The issue's target: the paper's problem (one channel, Clarabel) synthesised and verified
+in under 30 s on this machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["run_case", "main"]
+
+DEFAULT_CASES = "1:clarabel,2:clarabel,1:scs,2:scs"
+
+
+def run_case(n_channels: int, solver: str, quick: bool) -> dict[str, Any]:
+    """Synthesise and verify one case; never raises (errors are reported in the dict)."""
+    from synthesis.export import build_artifact
+    from synthesis.gainsched import SynthesisOptions, synthesize
+    from synthesis.params import DesignParams
+    from synthesis.verify import verify_artifact
+
+    design = DesignParams()
+    opts = SynthesisOptions(solver=solver, gamma_rtol=0.05 if quick else 0.01)
+    out: dict[str, Any] = {"n_channels": n_channels, "solver": solver}
+    t0 = time.perf_counter()
+    try:
+        res = synthesize(design, n_channels=n_channels, options=opts)
+    except Exception as exc:  # a benchmark reports failures, it does not hide them
+        out.update(ok=False, error=f"{type(exc).__name__}: {exc}"[:500], synth_s=time.perf_counter() - t0)
+        return out
+    out.update(synth_s=time.perf_counter() - t0, gamma=res.gamma, gamma_bisection=res.gamma_bisection,
+               order_per_channel=res.order if n_channels == 1 else res.order / 2, status=res.status,
+               feasibility_solves=len(res.bisection), cond_I_minus_XY=res.cond_I_minus_XY)
+    art, _ = build_artifact(res, design)
+    t1 = time.perf_counter()
+    try:
+        rep = verify_artifact(art, design, n_loads=20 if quick else 60, solver=solver)
+        out.update(verify_s=time.perf_counter() - t1, verified=rep["passed"], max_frozen_hinf=rep["max_frozen_hinf"],
+                   conservatism=rep["conservatism"], discretization_mismatch=rep["discretization_mismatch"])
+    except Exception as exc:
+        out.update(verify_s=time.perf_counter() - t1, verified=False, error=f"{type(exc).__name__}: {exc}"[:500])
+    out["total_s"] = out["synth_s"] + out["verify_s"]
+    out["ok"] = bool(out.get("verified"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.synthesis_bench", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="5 %% bisection tolerance, 20 verification loads")
+    p.add_argument("--json", metavar="PATH", default="bench_synthesis.json", help="output JSON")
+    p.add_argument("--cases", default=DEFAULT_CASES, help=f"comma list of channels:solver (default {DEFAULT_CASES})")
+    args = p.parse_args(argv)
+    cases = []
+    for item in args.cases.split(","):
+        try:
+            ch, solver = item.split(":")
+            cases.append((int(ch), solver.strip()))
+        except ValueError:
+            print(f"bad case {item!r}: expected channels:solver, e.g. 1:clarabel", file=sys.stderr)
+            return 2
+        if cases[-1][0] not in (1, 2) or cases[-1][1] not in ("clarabel", "scs"):
+            print(f"bad case {item!r}: channels 1 or 2, solver clarabel or scs", file=sys.stderr)
+            return 2
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(stderr=True)
+    results = []
+    for ch, solver in cases:
+        con.print(f"[bold]case {ch} channel(s), {solver}[/] ...")
+        results.append(run_case(ch, solver, args.quick))
+        con.print(results[-1])
+    Path(args.json).write_text(json.dumps({"quick": args.quick, "cases": results}, indent=2, default=float))
+    t = Table(title="synthesis benchmark")
+    for col in ("case", "gamma", "bisection", "synth s", "verify s", "total s", "verified"):
+        t.add_column(col)
+    for r in results:
+        fmt = lambda k, f="{:.4g}": f.format(r[k]) if k in r else "-"  # noqa: E731
+        t.add_row(f"{r['n_channels']}ch {r['solver']}", fmt("gamma"), fmt("gamma_bisection"), fmt("synth_s", "{:.1f}"),
+                  fmt("verify_s", "{:.1f}"), fmt("total_s", "{:.1f}"), str(r.get("verified", r.get("error", ""))))
+    Console().print(t)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
+from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
 from synthesis.lmi import RSSolution, SolverChoice, VertexController, reconstruct_vertex, rs_balancing, solve_rs
 from synthesis.params import DesignParams
@@ -113,13 +114,10 @@ class SynthesisResult:
     def affine(self) -> dict[str, NDArray[np.float64]]:
         """Eq. 48 matrices: ``A_e, A_g, ..., D_g`` with ``A_c(F_x) = A_e + F_x A_g`` (physical units)."""
         k0, k1 = self.controllers
-        dF = self.F_x_max - self.F_x_min
         out = {}
         for name in "ABCD":
-            m0, m1 = getattr(k0, name), getattr(k1, name)
-            g = (m1 - m0) / dF
-            out[f"{name}_e"] = m0 - self.F_x_min * g
-            out[f"{name}_g"] = g
+            out[f"{name}_e"], out[f"{name}_g"] = affine_through(self.F_x_min, getattr(k0, name),
+                                                                self.F_x_max, getattr(k1, name))
         return out
 
     def summary(self) -> dict:

@@ -285,7 +285,7 @@ def brl_residual(closed_loops: Sequence[tuple], X: NDArray, gamma: float) -> flo
 
 
 def brl_certificate(closed_loops: Sequence[tuple], gamma: float, *, solver: SolverChoice = SolverChoice(),
-                    x_min: float = 1e-6, x_max: float = 1e8) -> tuple[bool, str, float, NDArray | None]:
+                    x_min: float = 1e-6, x_max: float | None = None) -> tuple[bool, str, float, NDArray | None]:
     """Solve eq. 51 for one common X > 0 at all given closed loops (analysis, no controller variables).
 
     Returns (certified, solver status, residual, X). Certified means the LMIs hold at the
@@ -293,7 +293,9 @@ def brl_certificate(closed_loops: Sequence[tuple], gamma: float, *, solver: Solv
     """
     n = closed_loops[0][0].shape[0]
     X = cp.Variable((n, n), symmetric=True)
-    cons = [X >> x_min * np.eye(n), X << x_max * np.eye(n)]
+    cons = [X >> x_min * np.eye(n)]
+    if x_max is not None:  # an upper bound costs one more PSD cone (4x slower here) and is rarely needed
+        cons.append(X << x_max * np.eye(n))
     for A, B, C, D in closed_loops:
         L = _brl(A, B, C, D, X, gamma, cp)
         cons.append(_sym(L) << -solver.eps * np.eye(L.shape[0]))

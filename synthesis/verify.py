@@ -228,16 +228,21 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     certified = False
     if not out["stable_continuous"]:
         cert["error"] = "skipped: a frozen closed loop is unstable, no quadratic certificate can exist"
-    elif dm is not None and channels is not None and identical:
+    elif dm is not None:
+        # the record is for one channel when the synthesis solved one (identical channels),
+        # else for the full 2x2 problem; the controller checked must match it
         W, V, X_cl = (np.asarray(dm[k], dtype=float) for k in ("W", "V", "X_cl"))
         w0, ys = float(dm["omega_0"]), float(dm["y_scale"])
-        gp1 = build_generalized_plant(design, 1)
+        one = identical and W.shape[1] == build_generalized_plant(design, 1).order
+        gp1 = build_generalized_plant(design, 1 if one else 2)
+        ctrl_c = ctrl if one else {k: getattr(art, k) for k in ("A_e", "A_g", "B_e", "B_g", "C_e", "C_g",
+                                                                 "D_e", "D_g")}
         loops = []
         for F in (art.F_x_min, art.F_x_max):
             v = gp1.at(F).scaled(w0, ys)
             vd = Vertex(A=W @ v.A @ V, B1=W @ v.B1, B2=W @ v.B2, C1=v.C1 @ V, C2=v.C2 @ V,
                         D11=v.D11, D12=v.D12, D21=v.D21)
-            Ak, Bk, Ck, Dk = _at(ctrl, F)
+            Ak, Bk, Ck, Dk = _at(ctrl_c, F)
             r = math.sqrt(w0)
             loops.append(closed_loop(vd, Ak / w0, Bk * ys / r, Ck / r, Dk * ys))
         if X_cl.shape != loops[0][0].shape:
@@ -255,9 +260,10 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
             else:
                 ok = False
             certified = bool(res_rec < 0 or ok)
-            cert["model"] = f"design model: {W.shape[0]} of {W.shape[1]} states per channel"
+            cert["model"] = (f"design model: {W.shape[0]} of {W.shape[1]} states "
+                             f"({'one channel' if one else 'both channels, 2x2'})")
     else:
-        cert["error"] = "artifact has no design_model record (or its channels differ): no certificate attempted"
+        cert["error"] = "artifact has no design_model record: no certificate attempted"
     out["quadratic_certificate"] = certified
     out["certificate"] = cert
     out["seconds_certificate"] = time.perf_counter() - t0

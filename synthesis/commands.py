@@ -195,7 +195,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         figure7(art, design, d / "fig7_disturbance_response.png")
         report["figures"] = [str(d / "fig7_disturbance_response.png")]
     if args.json:
-        print_json({k: v for k, v in report.items()})
+        print_json(report)
     else:
         _print_verify_table(report)
     return 0 if report["passed"] else 1

@@ -46,10 +46,13 @@ class Vertex:
 
     def transformed(self, T: NDArray, keep: int | None = None) -> "Vertex":
         """State similarity x = T x_new, optionally keeping only the first ``keep`` new states."""
-        Ti = np.linalg.inv(T)
         k = self.n if keep is None else keep
-        return Vertex(A=(Ti @ self.A @ T)[:k, :k], B1=(Ti @ self.B1)[:k], B2=(Ti @ self.B2)[:k],
-                      C1=(self.C1 @ T)[:, :k], C2=(self.C2 @ T)[:, :k], D11=self.D11, D12=self.D12, D21=self.D21)
+        return self.projected(np.linalg.inv(T)[:k, :], T[:, :k])
+
+    def projected(self, W: NDArray, V: NDArray) -> "Vertex":
+        """Petrov-Galerkin projection ``x_new = W x``, ``x ~ V x_new`` (W V = I): A -> W A V, B -> W B, C -> C V."""
+        return Vertex(A=W @ self.A @ V, B1=W @ self.B1, B2=W @ self.B2, C1=self.C1 @ V, C2=self.C2 @ V,
+                      D11=self.D11, D12=self.D12, D21=self.D21)
 
     def scaled(self, omega_0: float, y_scale: float) -> "Vertex":
         """Frequency scaling s = omega_0 s~ (H-inf norm invariant) and measurement scaling y~ = y / y_scale."""

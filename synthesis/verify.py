@@ -35,7 +35,7 @@ import scipy.linalg
 
 from rt_core.artifact import ControllerArtifact
 from synthesis.gainsched import balanced_truncation_transform
-from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
+from synthesis.genplant import Vertex, build_generalized_plant
 from synthesis.lmi import SolverChoice, brl_certificate, brl_residual, closed_loop
 from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
@@ -101,10 +101,6 @@ def _discrete_closed_loop_radius(plant_nopade, Kd: tuple, Ts: float, F: float) -
     mid = np.hstack([Dd @ Cy, np.zeros((m, m)), Cd])
     bot = np.hstack([Bd @ Cy, np.zeros((nk, m)), Ad])
     return float(np.abs(np.linalg.eigvals(np.vstack([top, mid, bot]))).max())
-
-
-def _controller_freqresp_continuous(K: tuple, f_hz: NDArray) -> NDArray:
-    return freqresp(*K, 2 * np.pi * f_hz)
 
 
 def _controller_freqresp_discrete(Kd: tuple, f_hz: NDArray, Ts: float) -> NDArray:
@@ -185,7 +181,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     ctrl_unstable = -math.inf
     for F in loads:
         Kc = art.continuous_at(F)
-        Hc = _controller_freqresp_continuous(Kc, f)
+        Hc = freqresp(*Kc, 2 * np.pi * f)
         Hd = _controller_freqresp_discrete(art.discrete_at(F), f, art.Ts)
         num = np.linalg.norm(Hd - Hc, ord=2, axis=(1, 2))
         den = np.linalg.norm(Hc, ord=2, axis=(1, 2))
@@ -240,8 +236,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
         loops = []
         for F in (art.F_x_min, art.F_x_max):
             v = gp1.at(F).scaled(w0, ys)
-            vd = Vertex(A=W @ v.A @ V, B1=W @ v.B1, B2=W @ v.B2, C1=v.C1 @ V, C2=v.C2 @ V,
-                        D11=v.D11, D12=v.D12, D21=v.D21)
+            vd = v.projected(W, V)
             Ak, Bk, Ck, Dk = _at(ctrl_c, F)
             r = math.sqrt(w0)
             loops.append(closed_loop(vd, Ak / w0, Bk * ys / r, Ck / r, Dk * ys))

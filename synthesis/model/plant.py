@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from synthesis.model.electrical import pade_delay, reconstruction_filter, strain_amplifier_filter
-from synthesis.model.lti import SS, freqresp, series
+from synthesis.model.lti import freqresp
 from synthesis.model.modal import ModalModel, build_modal_model
 from synthesis.params import ModelParams
 

@@ -105,14 +105,14 @@ def _channel(design: DesignParams, plant: LPVPlant) -> dict[str, NDArray]:
     A_g[p, p] = plant.A_g
     A_e[nn, nn] = wn.A
     A_e[yy, yy] = wy.A
-    A_e[yy, p] = wy.B @ plant.C_y          # W_y is driven by y_t = C_y x
+    A_e[yy, p] = wy.B @ plant.C_yt         # W_y is driven by the performance output y_t = C_yt x
     B1 = np.zeros((N, 2))
     B1[p, 0:1] = plant.B_d * w.W_d         # d = W_d d_w
     B1[nn, 1:2] = wn.B                     # n = W_n n_w
     B2 = np.zeros((N, 1))
     B2[p] = plant.B_u
     C1 = np.zeros((2, N))
-    C1[0:1, p] = wy.D @ plant.C_y
+    C1[0:1, p] = wy.D @ plant.C_yt
     C1[0:1, yy] = wy.C
     D12 = np.array([[0.0], [w.W_u]])
     C2 = np.zeros((1, N))

@@ -130,6 +130,11 @@ class ModelParams:
     zeta_3: float = declare(6.2e-3, "", 0.0, 1.0, lo_open=True, doc="modal damping ratio of bending mode 3 (eq. 2)")
     n_elements: int = declare(32, "", 2, 2000, integer=True,
                          doc="Euler-Bernoulli elements on the beam (even: a node at x_s = l_b/2)")
+    # --- design model (our addition, docs/model.md "Spillover mode") ---
+    design_modes: int = declare(2, "", 1, 2, integer=True,
+                                doc="bending modes per plane in the design model: 1 = the paper's first mode with "
+                                    "static correction; 2 = also the third (second symmetric) mode, so the synthesis "
+                                    "sees the spillover path that destabilised the one-mode controller")
     # --- loads (sections 2, 3.2) ---
     F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
     F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")

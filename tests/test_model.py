@@ -89,7 +89,7 @@ def test_plant_channels_identical_and_decoupled():
         assert not np.any(A[:n, n:]) and not np.any(A[n:, :n])
     f = np.array([1.0, 100.0, 500.0])
     H = P.freqresp_u_to_y(2500.0, f)
-    np.testing.assert_allclose(H[:, 0, 0], H[:, 1, 1], rtol=1e-12)
+    np.testing.assert_allclose(H[:, 0, 0], H[:, 1, 1], rtol=1e-8)  # same matrices; the joint solve differs at round-off
     assert np.all(np.abs(H[:, 0, 1]) == 0.0)
 
 
@@ -100,9 +100,11 @@ def test_plant_is_affine_in_the_load():
     # and the midpoint of two vertices must equal the vertex average.
     A_mid = 0.5 * (P.A(p.F_x_min) + P.A(p.F_x_max))
     np.testing.assert_allclose(P.A(0.5 * (p.F_x_min + p.F_x_max)), A_mid, rtol=0, atol=AFFINE_ABS_TOL)
-    # Only the modal stiffness entry depends on F_x (one entry per channel).
-    assert np.count_nonzero(P.A_g) == 2
-    assert P.order == 2 * (p.rf_order + 2 + p.sg_order + p.pade_order)
+    # Only the modal stiffness block depends on F_x (design_modes^2 entries per channel).
+    assert np.count_nonzero(P.A_g) == 2 * p.design_modes ** 2
+    assert P.order == 2 * (p.rf_order + 2 * p.design_modes + p.sg_order + p.pade_order)
+    P1 = build_plant(ModelParams(design_modes=1))
+    assert np.count_nonzero(P1.A_g) == 2 and P1.order == P.order - 4
 
 
 def test_plant_stability_changes_at_the_critical_load(paper):
@@ -115,11 +117,29 @@ def test_plant_stability_changes_at_the_critical_load(paper):
 def test_plant_static_gain_equals_electrical_times_beam(paper):
     # DC gain of the chain = G_pa * G_sg * (beam static strain per actuator volt)
     p, fe, modal = paper
-    P = build_plant(p, n_channels=1, modal=modal)
+    P = build_plant(ModelParams(design_modes=1), n_channels=1, modal=modal)  # the paper's one-mode model
     F = 1000.0
     dc = freqresp(P.A(F), P.B_u, P.C_y, np.zeros((1, 1)), np.array([0.0]))[0, 0, 0].real
     beam = modal.C_y_m * modal.B_u_m / (modal.K_e_m - F * modal.K_g_m) + modal.D_u_b
     assert dc == pytest.approx(p.G_pa * p.G_sg * beam, rel=1e-9)
+
+
+def test_two_design_modes_restore_the_fe_static_strain_and_add_the_third_resonance(paper):
+    # design_modes = 2: at F_x = 0 the DC gain is the FE static strain (residual flexibility of the
+    # modes above the third), and the third mode's resonance near 1 kHz appears in u -> y.
+    p, fe, modal = paper
+    P = build_plant(p, n_channels=1, modal=modal)
+    assert p.design_modes == 2
+    dc = freqresp(P.A(0.0), P.B_u, P.C_y, np.zeros((1, 1)), np.array([0.0]))[0, 0, 0].real
+    eps_fe = (fe.C_y0 @ np.linalg.solve(fe.K_e, fe.B_u0))[0, 0]
+    assert dc == pytest.approx(p.G_pa * p.G_sg * eps_fe, rel=1e-9)
+    f3 = np.abs(np.linalg.eigvals(P.A(337.0)[P.blocks["beam"], P.blocks["beam"]]).imag).max() / (2 * np.pi)
+    assert 900.0 < f3 < 1100.0
+    P1 = build_plant(ModelParams(design_modes=1), n_channels=1, modal=modal)
+    f = np.array([50.0, f3])
+    H2, H1 = (abs(X.freqresp_u_to_y(337.0, f)[:, 0, 0]) for X in (P, P1))
+    assert H2[0] == pytest.approx(H1[0], rel=0.15)   # same low-frequency behaviour
+    assert H2[1] > 10 * H1[1]                         # the resonance the one-mode model lacks
 
 
 def test_static_correction_restores_the_fe_static_strain(paper):
@@ -227,7 +247,7 @@ def test_model_json_output(capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out["critical_load_N"]) == {"modal", "fe"}
     assert [r["load_N"] for r in out["first_resonance_hz"]] == [337.0, 2500.0, 3000.0]
-    assert out["plant_order"] == 34
+    assert out["plant_order"] == 38  # 19 per channel: two design modes (design_modes = 2)
     assert all(isinstance(r["modal"], float) and isinstance(r["fe"], float) for r in out["first_resonance_hz"])
 
 

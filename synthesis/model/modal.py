@@ -25,7 +25,7 @@ import scipy.linalg
 from synthesis.model.fe import PlaneFE, build_plane_fe
 from synthesis.params import ModelParams, ParameterError
 
-__all__ = ["ModalModel", "build_modal_model", "fe_mode"]
+__all__ = ["ModalModel", "build_modal_model", "fe_mode", "design_beam_block"]
 
 
 def fe_mode(fe: PlaneFE, F_x: float, index: int = 0) -> tuple[float, NDArray[np.float64]]:
@@ -115,3 +115,41 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
     D_u_b, D_d_b = (fe.C_y0 @ G)[0]
     return ModalModel(F_x_m=p.F_x_m, phi=phi, M_m=M_m, D_zeta_m=D_m, K_e_m=K_e_m, K_g_m=K_g_m,
                       B_u_m=B_u_m, B_d_m=B_d_m, C_y_m=C_y_m, D_u_b=float(D_u_b), D_d_b=float(D_d_b))
+
+
+def design_beam_block(p: ModelParams, modal: ModalModel, fe: PlaneFE | None = None) -> dict[str, NDArray[np.float64]]:
+    """The beam block of the design model for ``p.design_modes`` modes per plane.
+
+    ``design_modes = 1``: :meth:`ModalModel.state_space_affine` (the paper's model, states ``[q, q']``).
+    ``design_modes = 2``: the first and the third bending mode (the second symmetric one; the
+    second mode is antisymmetric and has no strain at x_s), both at F_x,m and normalised to unit
+    displacement at x_s, states ``[q_1, q_3, q_1', q_3']``. The load enters through the 2x2
+    projection of K_g, so both frequencies and their coupling follow F_x affinely; the static
+    correction then covers only the modes above the third. Same keys as ``state_space_affine``,
+    plus ``C_q1_b`` (1 x n) selecting q_1.
+    """
+    if p.design_modes == 1:
+        out = modal.state_space_affine()
+        out["C_q1_b"] = np.array([[1.0, 0.0]])
+        return out
+    fe = build_plane_fe(p) if fe is None else fe
+    try:
+        _, phi3 = fe_mode(fe, p.F_x_m, index=2)
+    except ValueError as exc:
+        raise ParameterError(f"parameter 'design_modes': the third FE mode at F_x_m = {p.F_x_m} N cannot be "
+                             f"used as the second design mode ({exc}); use design_modes = 1") from exc
+    Phi = np.column_stack([modal.phi, phi3])
+    M = Phi.T @ fe.M @ Phi
+    K_e = Phi.T @ fe.K_e @ Phi
+    K_g = Phi.T @ fe.K_g @ Phi
+    D = Phi.T @ fe.D_zeta @ Phi
+    B = np.hstack([fe.B_u0, fe.B_d0])
+    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), B) - Phi @ np.linalg.solve(K_e, Phi.T @ B)
+    D_u_b, D_d_b = (fe.C_y0 @ G)[0]  # residual flexibility of the modes above the third (eq. 15/16)
+    Mi = np.linalg.inv(M)
+    Z, I = np.zeros((2, 2)), np.eye(2)
+    return dict(A_b_e=np.block([[Z, I], [-Mi @ K_e, -Mi @ D]]), A_b_g=np.block([[Z, Z], [Mi @ K_g, Z]]),
+                B_u_b=np.vstack([np.zeros((2, 1)), Mi @ (Phi.T @ fe.B_u0)]),
+                B_d_b=np.vstack([np.zeros((2, 1)), Mi @ (Phi.T @ fe.B_d0)]),
+                C_y_b=np.hstack([fe.C_y0 @ Phi, np.zeros((1, 2))]),
+                D_u_b=np.array([[D_u_b]]), D_d_b=np.array([[D_d_b]]), C_q1_b=np.array([[1.0, 0.0, 0.0, 0.0]]))

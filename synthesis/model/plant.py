@@ -6,7 +6,8 @@ Per channel (y or z) the signal chain of Fig. 4 is::
                                d (N mm) ---^
 
 so the state of one channel is ``[x_rf (rf_order), q (mm), q' (mm/s), x_sg (sg_order),
-x_rt (pade_order)]``. Only the beam block depends on F_x, and only affinely, so
+x_rt (pade_order)]`` (with ``design_modes = 2``: ``q = [q_1, q_3]``, see
+:func:`synthesis.model.modal.design_beam_block`). Only the beam block depends on F_x, and only affinely, so
 ``A(F_x) = A_e + F_x A_g`` holds exactly (eq. 28); ``B_u``, ``B_d`` and ``C_y`` are constant
 and the plant is strictly proper (eq. 27, the Butterworth filter has no feedthrough).
 Two channels are assembled block-diagonally (eq. 26: P = diag(P_y, P_z)), channel y first.
@@ -22,7 +23,7 @@ import scipy.linalg
 
 from synthesis.model.electrical import pade_delay, reconstruction_filter, strain_amplifier_filter
 from synthesis.model.lti import freqresp
-from synthesis.model.modal import ModalModel, build_modal_model
+from synthesis.model.modal import ModalModel, build_modal_model, design_beam_block
 from synthesis.params import ModelParams
 
 __all__ = ["LPVPlant", "build_plant"]
@@ -37,6 +38,9 @@ class LPVPlant:
     (mm). The beam strain at the amplifier input is ``y_b = C_yb x + D_yb_u u + D_yb_d d``
     (eq. 19 with the static correction). ``blocks`` names the state slices of channel 0
     (``rf, beam, sg, rt``); channel k is offset by k times the channel order.
+    ``C_yt`` is the performance output y_t of the synthesis (V): ``C_y`` for the paper's one-mode
+    model; with ``design_modes = 2`` the first mode's strain through the amplifier gain,
+    ``G_sg C_y,m q_1``, so that the third mode is a path for stability but not a target of W_y.
     """
 
     A_e: NDArray[np.float64]
@@ -45,6 +49,7 @@ class LPVPlant:
     B_d: NDArray[np.float64]
     C_y: NDArray[np.float64]
     C_q: NDArray[np.float64]
+    C_yt: NDArray[np.float64]
     C_yb: NDArray[np.float64]
     D_yb_u: NDArray[np.float64]
     D_yb_d: NDArray[np.float64]
@@ -80,7 +85,7 @@ class LPVPlant:
         n = self.order // self.n_channels
         s = slice(k * n, (k + 1) * n)
         return LPVPlant(A_e=self.A_e[s, s], A_g=self.A_g[s, s], B_u=self.B_u[s, k:k + 1],
-                        B_d=self.B_d[s, k:k + 1], C_y=self.C_y[k:k + 1, s], C_q=self.C_q[k:k + 1, s],
+                        B_d=self.B_d[s, k:k + 1], C_y=self.C_y[k:k + 1, s], C_q=self.C_q[k:k + 1, s], C_yt=self.C_yt[k:k + 1, s],
                         C_yb=self.C_yb[k:k + 1, s], D_yb_u=self.D_yb_u[k:k + 1, k:k + 1], D_yb_d=self.D_yb_d[k:k + 1, k:k + 1], n_channels=1,
                         blocks=self.blocks, F_x_min=self.F_x_min, F_x_max=self.F_x_max, modal=self.modal)
 
@@ -88,10 +93,10 @@ class LPVPlant:
 def _channel(p: ModelParams, modal: ModalModel) -> tuple[dict[str, NDArray], dict[str, slice]]:
     """Matrices of one channel (y = z)."""
     rf = reconstruction_filter(p).scaled(p.G_pa)          # u -> u_b (V at the actuator)
-    bss = modal.state_space_affine()
+    bss = design_beam_block(p, modal)
     sg = strain_amplifier_filter(p).scaled(p.G_sg)         # y_b (strain) -> V
     rt = pade_delay(p)
-    n_rf, n_b, n_sg = rf.n, 2, sg.n
+    n_rf, n_b, n_sg = rf.n, bss["A_b_e"].shape[0], sg.n
     n_rt = 0 if rt is None else rt.n
     n = n_rf + n_b + n_sg + n_rt
     blocks = {"rf": slice(0, n_rf), "beam": slice(n_rf, n_rf + n_b),
@@ -131,8 +136,9 @@ def _channel(p: ModelParams, modal: ModalModel) -> tuple[dict[str, NDArray], dic
     else:
         C_y = C_sg
     C_q = np.zeros((1, n))
-    C_q[0, b.start] = 1.0
-    return dict(A_e=A_e, A_g=A_g, B_u=B_u, B_d=B_d, C_y=C_y, C_q=C_q, C_yb=C_yb,
+    C_q[:, b] = bss["C_q1_b"]
+    C_yt = C_y if p.design_modes == 1 else p.G_sg * bss["C_y_b"][0, 0] * C_q
+    return dict(A_e=A_e, A_g=A_g, B_u=B_u, B_d=B_d, C_y=C_y, C_q=C_q, C_yt=C_yt, C_yb=C_yb,
                 D_yb_u=np.asarray(D_yb_u), D_yb_d=np.asarray(D_yb_d)), blocks
 
 
@@ -145,5 +151,5 @@ def build_plant(p: ModelParams, n_channels: int = 2, modal: ModalModel | None = 
     def diag(key: str) -> NDArray:
         return scipy.linalg.block_diag(*([ch[key]] * n_channels))
     return LPVPlant(A_e=diag("A_e"), A_g=diag("A_g"), B_u=diag("B_u"), B_d=diag("B_d"), C_y=diag("C_y"),
-                    C_q=diag("C_q"), C_yb=diag("C_yb"), D_yb_u=diag("D_yb_u"), D_yb_d=diag("D_yb_d"), n_channels=n_channels,
+                    C_q=diag("C_q"), C_yt=diag("C_yt"), C_yb=diag("C_yb"), D_yb_u=diag("D_yb_u"), D_yb_d=diag("D_yb_d"), n_channels=n_channels,
                     blocks=blocks, F_x_min=p.F_x_min, F_x_max=p.F_x_max, modal=modal)

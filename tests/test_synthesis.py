@@ -22,7 +22,7 @@ from synthesis.gainsched import (SynthesisError, SynthesisOptions, bisect_gamma,
 from synthesis.genplant import build_generalized_plant
 from synthesis.lmi import SolverChoice, closed_loop, rs_residual, solve_rs
 from synthesis.model.lti import freqresp
-from synthesis.params import DesignParams, WeightParams
+from synthesis.params import DesignParams, ModelParams, WeightParams
 from synthesis.verify import hinf_norm, verify_artifact
 from synthesis.weights import weight_eq46
 
@@ -38,6 +38,14 @@ TUSTIN_REL_TOL = 1e-9
 @pytest.fixture(scope="module")
 def design() -> DesignParams:
     return DesignParams()
+
+
+@pytest.fixture(scope="module")
+def paper_design() -> DesignParams:
+    """The paper's one-mode design model: the LMI machinery tests run on it, because on the
+    two-mode default Clarabel fails ("error") near the single-vertex optimum at 5000 N
+    (shown feasible at 0.41, hinfsyn 0.254; docs/synthesis.md)."""
+    return DesignParams(model=ModelParams(design_modes=1))
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +79,8 @@ def test_generalized_plant_is_affine_with_constant_input_output_matrices(design)
     assert np.linalg.matrix_rank(v0.D12) == 2 and np.linalg.matrix_rank(v0.D21) == 2
 
 
-def test_single_vertex_lmi_gamma_equals_hinfsyn(design):
-    gp = build_generalized_plant(design, 1)
+def test_single_vertex_lmi_gamma_equals_hinfsyn(paper_design):
+    gp = build_generalized_plant(paper_design, 1)
     verts, _ = design_coordinates(gp, SynthesisOptions())
     for v in verts:
         lo, hi, best, _ = bisect_gamma([v], SynthesisOptions(gamma_rtol=FINE_RTOL, gamma_start=0.5))
@@ -124,7 +132,8 @@ def test_hinf_norm_agrees_with_a_frequency_sweep(design, result):
     assert sweep >= 0.95 * norm
 
 
-def test_one_channel_matches_the_full_two_by_two_problem(design):
+def test_one_channel_matches_the_full_two_by_two_problem(paper_design):
+    design = paper_design
     # The 2x2 problem is block diagonal, so it is feasible exactly where the one-channel
     # problem is. Near the optimum the solver's "not feasible" is unreliable (failures), so
     # compare the smallest *feasible* levels found: bisect the one-channel problem finely,

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from synthesis.model.electrical import reconstruction_filter, strain_amplifier_filter
 from synthesis.model.fe import PlaneFE, build_plane_fe
 from synthesis.model.lti import SS
-from synthesis.model.modal import build_modal_model
+from synthesis.model.modal import build_modal_model, residual_flexibility
 from synthesis.params import ModelParams, ParameterError, declare as _p, from_mapping as _from_mapping, validate_fields as _validate_fields
 
 __all__ = ["PlantParams", "PlantConfig", "TruthModel", "build_truth_model", "load_plant_config",
@@ -240,12 +240,8 @@ def build_truth_model(config: PlantConfig | None = None) -> TruthModel:
         raise ParameterError(f"parameter 'plant.n_modes': expected an integer in [3, {fe.n_dof}] "
                              f"(the plane has {fe.n_dof} DOFs with n_elements = {p.n_elements}), got {n}")
     omega, phi = _mass_normalised_modes(fe, p.F_x_m, n)
-    B = np.hstack([fe.B_u0, fe.B_d0])
-    # residual flexibility of the truncated modes (eq. 15/16 with the misprint corrected); phi is
-    # M-orthonormal, so the retained modes' flexibility is phi (phi^T K_e phi)^-1 phi^T
     K_e_m = phi.T @ fe.K_e @ phi
-    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), B) - phi @ np.linalg.solve(K_e_m, phi.T @ B)
-    r_u, r_d = (fe.C_y0 @ G)[0]
+    r_u, r_d = residual_flexibility(fe, phi)  # of the truncated modes
     if n == fe.n_dof:
         r_u = r_d = 0.0  # the full model has no truncated modes (the difference above is round-off)
     w2_cr = scipy.linalg.eigh(fe.K_g, fe.K_e, eigvals_only=True)

@@ -25,7 +25,7 @@ import scipy.linalg
 from synthesis.model.fe import PlaneFE, build_plane_fe
 from synthesis.params import ModelParams, ParameterError
 
-__all__ = ["ModalModel", "build_modal_model", "fe_mode", "design_beam_block"]
+__all__ = ["ModalModel", "build_modal_model", "fe_mode", "design_beam_block", "residual_flexibility"]
 
 
 def fe_mode(fe: PlaneFE, F_x: float, index: int = 0) -> tuple[float, NDArray[np.float64]]:
@@ -46,6 +46,17 @@ def fe_mode(fe: PlaneFE, F_x: float, index: int = 0) -> tuple[float, NDArray[np.
     if w2[0] <= 0.0:
         raise ValueError(f"F_x = {F_x} N is at or above the FE critical load: mode {index} is not oscillatory")
     return float(np.sqrt(w2[0])), phi / at_sensor
+
+
+def residual_flexibility(fe: PlaneFE, Phi: NDArray[np.float64]) -> tuple[float, float]:
+    """Static strain at x_s of the modes not in the basis ``Phi`` (columns): eq. 15/16, misprint corrected.
+
+    ``C_y0 [K_e^-1 - Phi (Phi' K_e Phi)^-1 Phi'] [B_u0, B_d0]``, i.e. (strain per V, strain per N mm).
+    """
+    B = np.hstack([fe.B_u0, fe.B_d0])
+    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), B) - Phi @ np.linalg.solve(Phi.T @ fe.K_e @ Phi, Phi.T @ B)
+    D_u, D_d = (fe.C_y0 @ G)[0]
+    return float(D_u), float(D_d)
 
 
 @dataclass(frozen=True)
@@ -109,12 +120,9 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
     B_u_m = float(phi @ fe.B_u0[:, 0])
     B_d_m = float(phi @ fe.B_d0[:, 0])
     C_y_m = float(fe.C_y0[0] @ phi)
-    # Residual flexibility of the truncated modes (eq. 15/16 with the misprint corrected).
-    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), np.hstack([fe.B_u0, fe.B_d0]))
-    G -= np.outer(phi, phi @ np.hstack([fe.B_u0, fe.B_d0])) / K_e_m
-    D_u_b, D_d_b = (fe.C_y0 @ G)[0]
+    D_u_b, D_d_b = residual_flexibility(fe, phi[:, None])
     return ModalModel(F_x_m=p.F_x_m, phi=phi, M_m=M_m, D_zeta_m=D_m, K_e_m=K_e_m, K_g_m=K_g_m,
-                      B_u_m=B_u_m, B_d_m=B_d_m, C_y_m=C_y_m, D_u_b=float(D_u_b), D_d_b=float(D_d_b))
+                      B_u_m=B_u_m, B_d_m=B_d_m, C_y_m=C_y_m, D_u_b=D_u_b, D_d_b=D_d_b)
 
 
 def design_beam_block(p: ModelParams, modal: ModalModel, fe: PlaneFE | None = None) -> dict[str, NDArray[np.float64]]:
@@ -143,9 +151,7 @@ def design_beam_block(p: ModelParams, modal: ModalModel, fe: PlaneFE | None = No
     K_e = Phi.T @ fe.K_e @ Phi
     K_g = Phi.T @ fe.K_g @ Phi
     D = Phi.T @ fe.D_zeta @ Phi
-    B = np.hstack([fe.B_u0, fe.B_d0])
-    G = scipy.linalg.cho_solve(scipy.linalg.cho_factor(fe.K_e), B) - Phi @ np.linalg.solve(K_e, Phi.T @ B)
-    D_u_b, D_d_b = (fe.C_y0 @ G)[0]  # residual flexibility of the modes above the third (eq. 15/16)
+    D_u_b, D_d_b = residual_flexibility(fe, Phi)  # the modes above the third
     Mi = np.linalg.inv(M)
     Z, I = np.zeros((2, 2)), np.eye(2)
     return dict(A_b_e=np.block([[Z, I], [-Mi @ K_e, -Mi @ D]]), A_b_g=np.block([[Z, Z], [Mi @ K_g, Z]]),

@@ -11,7 +11,6 @@ inproc. The controller binds; this side connects:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 
@@ -21,7 +20,6 @@ from numba import njit
 
 from rt_core._native import ZMQ_DONTWAIT, now_ns, recv_block, recv_nowait, sleep_until_ns, timespec, zmq_send
 from rt_core.protocol import (
-    ACTUATOR_FRAME_SIZE,
     SENSOR_FRAME_SIZE,
     actuator_buffer,
     nb_check_actuator,

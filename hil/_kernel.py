@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from rt_core._native import ZMQ_DONTWAIT, now_ns, recv_block, recv_nowait, sleep_until_ns, zmq_send
-from rt_core.protocol import ACTUATOR_FRAME_SIZE, SENSOR_FRAME_SIZE, nb_check_actuator, nb_pack_sensor
+from rt_core.protocol import SENSOR_FRAME_SIZE, nb_check_actuator, nb_pack_sensor
 
 # --- scalar slots of the model's parameter vector `sc` ---
 S_RU, S_RD, S_DRF, S_GPA, S_VLIM, S_M0, S_E, S_DIRY, S_DIRZ, S_QSCALE, S_T, S_NOISE_Y, S_NOISE_F = range(13)

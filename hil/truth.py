@@ -83,11 +83,22 @@ class PlantParams:
         return dataclasses.asdict(self)
 
 
+#: N, the rig's maximum axial load (paper section 2): the emulated plant's F_x_max, where the ramp
+#: ends. The design model's default upper vertex is lower (4300 N, docs/synthesis.md).
+RIG_F_X_MAX_N = 5000.0
+
+
+def _rig_model(**keys: Any) -> ModelParams:
+    return ModelParams.from_dict({"F_x_max": RIG_F_X_MAX_N, **keys})
+
+
 @dataclass(frozen=True)
 class PlantConfig:
-    """A whole plant parameter file: the beam-column (``model``) and the emulator (``plant``)."""
+    """A whole plant parameter file: the beam-column (``model``) and the emulator (``plant``).
 
-    model: ModelParams = dataclasses.field(default_factory=ModelParams)
+    Model keys default to the design model's, except ``F_x_max``: the rig's 5000 N."""
+
+    model: ModelParams = dataclasses.field(default_factory=_rig_model)
     plant: PlantParams = dataclasses.field(default_factory=PlantParams)
     source: str = "defaults"
 
@@ -100,7 +111,7 @@ class PlantConfig:
         if unknown:
             raise ParameterError(f"unknown table(s) {unknown} in plant parameters; accepted tables: ['plant'] "
                                  f"(model parameters are top-level keys)")
-        return cls(model=ModelParams.from_dict(flat),
+        return cls(model=_rig_model(**flat),
                    plant=_from_mapping(PlantParams, tables.get("plant", {}), "plant."), source=source)
 
     def to_dict(self) -> dict[str, Any]:

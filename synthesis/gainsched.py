@@ -59,15 +59,17 @@ class SynthesisOptions:
     gamma_start: float = 1.0     # first gamma tried by the bracketing search
     gamma_rtol: float = 0.01     # bisection stops when hi/lo < 1 + gamma_rtol
     max_bisections: int = 30     # definite bound on the number of feasibility solves in bisection
-    backoff: float = 1.5         # gamma_design = backoff * gamma_bisection
+    backoff: float = 1.15        # gamma_design = backoff * gamma_bisection (closer to the optimum: more damping of
+                                 # the truth plant's third mode, measured; see docs/synthesis.md)
+    backoff_retry: tuple[float, ...] = (1.5,)  # tried in order when the design-level LMI fails at ``backoff``
     alpha: float = 1.2           # R S >= alpha^2 I at the design gamma
     beta_max: float = 1e6        # bound on R, S during bisection (balanced coordinates)
     beta_interior: tuple[float, ...] = (1e4, 1e5, 1e6)  # bounds tried for the interior solution
     beta_design: tuple[float, ...] = (1e3, 3e3, 1e4, 3e4, 1e5, 1e6)  # bounds tried, in order, with alpha
 
     def __post_init__(self) -> None:
-        if self.backoff < 1.0:
-            raise ValueError(f"backoff must be >= 1, got {self.backoff}")
+        if self.backoff < 1.0 or any(b < 1.0 for b in self.backoff_retry):
+            raise ValueError(f"backoff and backoff_retry must be >= 1, got {self.backoff}, {self.backoff_retry}")
         if self.alpha < 1.0:
             raise ValueError(f"alpha must be >= 1, got {self.alpha}")
         if not 0 < self.hsv_rtol < 1:
@@ -286,29 +288,34 @@ def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisO
     # boundary, where R and S are extreme), then, in the coordinates that balance its R and S
     # against each other, the smallest beta on the list that admits R S >= alpha^2 I.
     t0 = time.perf_counter()
-    gamma_d = options.backoff * hi
-    start = best
-    for beta in options.beta_interior:
-        interior = solve_rs(verts, gamma_d, beta_max=beta, solver=solver)
-        log.append({"gamma": gamma_d, "status": interior.status, "feasible": interior.feasible,
-                    "seconds": interior.seconds, "stage": "interior", "beta": beta})
-        if interior.feasible:
-            start = interior
-            break
-    T2, _ = rs_balancing(start.R, start.S)
-    verts = [v.transformed(T2) for v in verts]
+    verts_b = verts
     final = None
-    beta_used = float("nan")
-    for beta in options.beta_design:
-        sol = solve_rs(verts, gamma_d, alpha=options.alpha, beta_max=beta, solver=solver)
-        log.append({"gamma": gamma_d, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds,
-                    "stage": "design", "beta": beta, "alpha": options.alpha})
-        if sol.feasible:
-            final, beta_used = sol, beta
+    for backoff in (options.backoff, *options.backoff_retry):
+        gamma_d = backoff * hi
+        start = best
+        for beta in options.beta_interior:
+            interior = solve_rs(verts_b, gamma_d, beta_max=beta, solver=solver)
+            log.append({"gamma": gamma_d, "status": interior.status, "feasible": interior.feasible,
+                        "seconds": interior.seconds, "stage": "interior", "beta": beta})
+            if interior.feasible:
+                start = interior
+                break
+        T2, _ = rs_balancing(start.R, start.S)
+        verts = [v.transformed(T2) for v in verts_b]
+        beta_used = float("nan")
+        for beta in options.beta_design:
+            sol = solve_rs(verts, gamma_d, alpha=options.alpha, beta_max=beta, solver=solver)
+            log.append({"gamma": gamma_d, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds,
+                        "stage": "design", "beta": beta, "alpha": options.alpha})
+            if sol.feasible:
+                final, beta_used = sol, beta
+                break
+        if final is not None:
             break
+        say(f"design level gamma = {gamma_d:.4g} failed; backing off further", 0.75)
     if final is None:
-        raise SynthesisError(f"design-level LMI at gamma = {gamma_d:.4g} failed for every bound "
-                             f"{options.beta_design}: {log[-len(options.beta_design):]}")
+        raise SynthesisError(f"design-level LMI failed at every back-off {(options.backoff, *options.backoff_retry)} "
+                             f"and bound {options.beta_design}: {log[-len(options.beta_design):]}")
     # Reconstruct in the coordinates where R = S = diag(sigma): M and N are then diagonal
     # and share the conditioning of I - X Y evenly.
     T3, _ = rs_balancing(final.R, final.S)

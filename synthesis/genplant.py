@@ -1,14 +1,15 @@
 """The weighted generalised plant P_ol,w(F_x, s) of eq. 32-46, affine in F_x.
 
 Inputs ``w_w = [d_w; n_w]`` (weighted disturbance moments and noise, eq. 44: d = W_d d_w,
-n = W_n n_w) and ``u`` (V); outputs ``z_w = [W_y y_t; W_u u]`` and ``y = C_y x + n`` (V).
-States per channel: ``[plant (17), W_n (p_n), W_y (p_y)]``. Only the plant block depends
+n = W_n n_w) and ``u`` (V); outputs ``z_w = [W_y y_t; W_u u; W_r u]`` and ``y = C_y x + n`` (V);
+``W_r`` is our roll-off weight (``synthesis.weights.W_r``; absent when ``W_r_p = 0``).
+States per channel: ``[plant (17), W_n (p_n), W_y (p_y), W_r (p_r)]``. Only the plant block depends
 on F_x, so ``A(F_x) = A_e + F_x A_g`` exactly, with B, C, D constant: the polytopic
 problem of section 4.3 has parameter-independent B_2, C_2, D_12, D_21, which is what
 makes the vertex controllers interpolate to K(F_x) of eq. 48.
 
 For channels y and z the generalised plant is block diagonal: inputs
-``[d_y, d_z, n_y, n_z]`` and ``[u_y, u_z]``, outputs ``[y_t,y, y_t,z, u_t,y, u_t,z]`` and ``[y_y, y_z]``.
+``[d_y, d_z, n_y, n_z]`` and ``[u_y, u_z]``, outputs ``[y_t,y, y_t,z, u_t,y, u_t,z, r_t,y, r_t,z]`` and ``[y_y, y_z]``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import scipy.linalg
 
 from synthesis.model.plant import LPVPlant, build_plant
 from synthesis.params import DesignParams
-from synthesis.weights import W_n, W_y
+from synthesis.weights import W_n, W_r, W_y
 
 __all__ = ["GeneralizedPlant", "Vertex", "build_generalized_plant"]
 
@@ -95,10 +96,12 @@ class GeneralizedPlant:
 
 def _channel(design: DesignParams, plant: LPVPlant) -> dict[str, NDArray]:
     w = design.weights
-    wn, wy = W_n(w), W_y(w)
-    n_p, n_n, n_y = plant.order, wn.n, wy.n
-    N = n_p + n_n + n_y
-    p, nn, yy = slice(0, n_p), slice(n_p, n_p + n_n), slice(n_p + n_n, N)
+    wn, wy, wr = W_n(w), W_y(w), W_r(w)
+    n_p, n_n, n_y, n_r = plant.order, wn.n, wy.n, (wr.n if wr is not None else 0)
+    N = n_p + n_n + n_y + n_r
+    p, nn = slice(0, n_p), slice(n_p, n_p + n_n)
+    yy, rr = slice(n_p + n_n, n_p + n_n + n_y), slice(n_p + n_n + n_y, N)
+    n_z = 3 if wr is not None else 2
     A_e = np.zeros((N, N))
     A_g = np.zeros((N, N))
     A_e[p, p] = plant.A_e
@@ -111,15 +114,21 @@ def _channel(design: DesignParams, plant: LPVPlant) -> dict[str, NDArray]:
     B1[nn, 1:2] = wn.B                     # n = W_n n_w
     B2 = np.zeros((N, 1))
     B2[p] = plant.B_u
-    C1 = np.zeros((2, N))
+    C1 = np.zeros((n_z, N))
     C1[0:1, p] = wy.D @ plant.C_yt
     C1[0:1, yy] = wy.C
-    D12 = np.array([[0.0], [w.W_u]])
+    D12 = np.zeros((n_z, 1))
+    D12[1, 0] = w.W_u
+    if wr is not None:                     # r_t = W_r u
+        A_e[rr, rr] = wr.A
+        B2[rr] = wr.B
+        C1[2:3, rr] = wr.C
+        D12[2, 0] = wr.D[0, 0]
     C2 = np.zeros((1, N))
     C2[:, p] = plant.C_y
     C2[:, nn] = wn.C
     D21 = np.array([[0.0, wn.D[0, 0]]])
-    return dict(A_e=A_e, A_g=A_g, B1=B1, B2=B2, C1=C1, C2=C2, D11=np.zeros((2, 2)), D12=D12, D21=D21)
+    return dict(A_e=A_e, A_g=A_g, B1=B1, B2=B2, C1=C1, C2=C2, D11=np.zeros((n_z, 2)), D12=D12, D21=D21)
 
 
 def build_generalized_plant(design: DesignParams, n_channels: int = 1) -> GeneralizedPlant:
@@ -132,13 +141,16 @@ def build_generalized_plant(design: DesignParams, n_channels: int = 1) -> Genera
         mats = ch
     else:
         bd = scipy.linalg.block_diag
-        # block-diagonal, then reorder the signal groups: w = [d_y, d_z, n_y, n_z], z = [yt_y, yt_z, ut_y, ut_z]
+        # block-diagonal, then reorder the signal groups: w = [d_y, d_z, n_y, n_z],
+        # z = [yt_y, yt_z, ut_y, ut_z(, rt_y, rt_z)]
         w_perm = [0, 2, 1, 3]
+        n_z = ch["C1"].shape[0]
+        z_perm = [c * n_z + i for i in range(n_z) for c in range(2)]
         mats = {k: bd(ch[k], ch[k]) for k in ("A_e", "A_g", "B2", "C2", "D12", "D21", "B1", "C1", "D11")}
         mats["B1"] = mats["B1"][:, w_perm]
         mats["D21"] = mats["D21"][:, w_perm]
-        mats["C1"] = mats["C1"][w_perm, :]
-        mats["D12"] = mats["D12"][w_perm, :]
-        mats["D11"] = mats["D11"][np.ix_(w_perm, w_perm)]
+        mats["C1"] = mats["C1"][z_perm, :]
+        mats["D12"] = mats["D12"][z_perm, :]
+        mats["D11"] = mats["D11"][np.ix_(z_perm, w_perm)]
     return GeneralizedPlant(**mats, n_channels=n_channels, plant=build_plant(design.model, n_channels),
                             F_x_min=design.model.F_x_min, F_x_max=design.model.F_x_max)

@@ -242,13 +242,23 @@ def reconstruct_vertex(v: Vertex, X: NDArray, Y: NDArray, M: NDArray, N: NDArray
     L = _sgc_lmi(v, X, Y, gamma, Ah, Bh, Ch, Dh, cp)
     A_K, *_ = _controller_from_hats(v, X, Y, M, N, Ah, Bh, Ch, Dh)
     t = cp.Variable()
-    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0]),
-            cp.bmat([[t * np.eye(n), A_K], [A_K.T, t * np.eye(n)]]) >> 0]
+    brl = _sym(L) << -solver.eps * np.eye(L.shape[0])
+    # Objectives in order of preference: the spectral norm of A_K (bounds its pole magnitudes);
+    # if the solver fails on that extra LMI (it does near the conditioning limits), the
+    # Frobenius norm (a second-order cone, better conditioned, bounds the spectral norm too).
+    attempts = [(cp.Minimize(t), [brl, cp.bmat([[t * np.eye(n), A_K], [A_K.T, t * np.eye(n)]]) >> 0]),
+                (cp.Minimize(cp.norm(A_K, "fro")), [brl])]
     t0 = time.perf_counter()
-    status = solver.solve(cp.Problem(cp.Minimize(t), cons))
+    statuses = []
+    for objective, cons in attempts:
+        status = solver.solve(cp.Problem(objective, cons))
+        statuses.append(status)
+        if status in _ACCEPTED and Ah.value is not None:
+            break
     dt = time.perf_counter() - t0
     if status not in _ACCEPTED or Ah.value is None:
-        raise RuntimeError(f"controller reconstruction failed: solver status {status!r}")
+        raise RuntimeError(f"controller reconstruction failed: solver status {statuses!r} "
+                           f"(minimum spectral norm, then minimum Frobenius norm of A_K)")
     vals = [Ah.value, Bh.value, Ch.value, Dh.value]
     Lv = _sgc_lmi(v, X, Y, gamma, *vals, np)
     res = float(np.linalg.eigvalsh((Lv + Lv.T) / 2).max())

@@ -131,14 +131,18 @@ class ModelParams:
     n_elements: int = declare(32, "", 2, 2000, integer=True,
                          doc="Euler-Bernoulli elements on the beam (even: a node at x_s = l_b/2)")
     # --- design model (our addition, docs/model.md "Spillover mode") ---
-    design_modes: int = declare(2, "", 1, 2, integer=True,
+    design_modes: int = declare(1, "", 1, 2, integer=True,
                                 doc="bending modes per plane in the design model: 1 = the paper's first mode with "
-                                    "static correction; 2 = also the third (second symmetric) mode, so the synthesis "
-                                    "sees the spillover path that destabilised the one-mode controller")
+                                    "static correction (default; spillover of the third mode is kept out by the "
+                                    "roll-off weight W_r); 2 = also the third (second symmetric) mode, whose "
+                                    "load-dependent frequency makes the quadratic (arbitrary-rate) gamma ~30x larger")
     # --- loads (sections 2, 3.2) ---
     F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
     F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")
-    F_x_max: float = declare(5000.0, "N", 0.0, lo_open=True, doc="upper vertex of the axial load range")
+    F_x_max: float = declare(4300.0, "N", 0.0, lo_open=True,
+                             doc="upper vertex of the axial load range (the paper: 5000 N, the rig's maximum; "
+                                 "the design default is 4300 N = 1.12 F_x,cr, docs/synthesis.md \"Design range\"; "
+                                 "the emulator's plant file keeps 5000 N as the ramp's end)")
     # --- electrical components (section 3.3) ---
     G_pa: float = declare(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")
     V_p_limit_V: float = declare(75.0, "V", 0.0, lo_open=True,
@@ -240,10 +244,21 @@ class WeightParams:
     W_y_a: float = declare(1.0 / 1000.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(0)|")
     W_y_b: float = declare(5.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(inf)|")
     W_y_p: int = declare(1, "", 1, 8, integer=True, doc="output weight order")
-    W_y_fc_hz: float = declare(400.0, "Hz", 0.0, lo_open=True, doc="output weight cut-off")
+    W_y_fc_hz: float = declare(200.0, "Hz", 0.0, lo_open=True,
+                               doc="output weight cut-off (the paper: 400 Hz; 200 Hz here, docs/synthesis.md)")
+    # --- roll-off weight on u (our addition, docs/synthesis.md "Roll-off weight W_r") ---
+    W_r_a: float = declare(100.0, "V", 0.0, lo_open=True, doc="roll-off weight: 1/|W_r(0)|")
+    W_r_b: float = declare(1.0 / 30.0, "V", 0.0, lo_open=True, doc="roll-off weight: 1/|W_r(inf)|")
+    W_r_p: int = declare(2, "", 0, 8, integer=True,
+                         doc="roll-off weight order (0: no roll-off weight, the paper's eq. 45 alone)")
+    W_r_fc_hz: float = declare(60.0, "Hz", 0.0, lo_open=True,
+                               doc="roll-off weight cut-off (|W_r| = 1 near 150 Hz, 12 at 500 Hz, 19 at 800 Hz)")
 
     def __post_init__(self) -> None:
         validate_fields(self, "weights.")
+        if self.W_r_p and not self.W_r_b < self.W_r_a:
+            raise ParameterError(f"parameters 'weights.W_r_a', 'weights.W_r_b': the roll-off weight must rise with "
+                                 f"frequency (W_r_b < W_r_a), got {self.W_r_a} and {self.W_r_b}")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "WeightParams":

@@ -7,7 +7,7 @@ import numpy as np
 from synthesis.model.lti import SS, series
 from synthesis.params import WeightParams
 
-__all__ = ["weight_eq46", "W_n", "W_y"]
+__all__ = ["weight_eq46", "W_n", "W_y", "W_r"]
 
 
 def weight_eq46(a: float, b: float, p: int, omega_c: float) -> SS:
@@ -34,3 +34,16 @@ def W_n(w: WeightParams) -> SS:
 def W_y(w: WeightParams) -> SS:
     """Output weight W_y (near-integral low-pass, Table 1), 1/V."""
     return weight_eq46(w.W_y_a, w.W_y_b, w.W_y_p, 2 * np.pi * w.W_y_fc_hz)
+
+
+def W_r(w: WeightParams) -> SS | None:
+    """Roll-off weight W_r on the control voltage (high-pass, our addition), 1/V; None when ``W_r_p = 0``.
+
+    It makes the synthesis keep |K S| small where the design model stops being valid: the
+    one-mode model with its static correction sees a flat u -> y gain of ~0.2 V/V above 500 Hz,
+    the FE beam has its third bending mode there (818-1019 Hz over the load range, 10-18 V/V
+    at the resonance). Without it the controller's loop gain stays above 1 up to ~1.2 kHz.
+    """
+    if w.W_r_p == 0:
+        return None
+    return weight_eq46(w.W_r_a, w.W_r_b, w.W_r_p, 2 * np.pi * w.W_r_fc_hz)

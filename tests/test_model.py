@@ -103,8 +103,8 @@ def test_plant_is_affine_in_the_load():
     # Only the modal stiffness block depends on F_x (design_modes^2 entries per channel).
     assert np.count_nonzero(P.A_g) == 2 * p.design_modes ** 2
     assert P.order == 2 * (p.rf_order + 2 * p.design_modes + p.sg_order + p.pade_order)
-    P1 = build_plant(ModelParams(design_modes=1))
-    assert np.count_nonzero(P1.A_g) == 2 and P1.order == P.order - 4
+    P2 = build_plant(ModelParams(design_modes=2))
+    assert np.count_nonzero(P2.A_g) == 8 and P2.order == P.order + 4
 
 
 def test_plant_stability_changes_at_the_critical_load(paper):
@@ -128,8 +128,8 @@ def test_two_design_modes_restore_the_fe_static_strain_and_add_the_third_resonan
     # design_modes = 2: at F_x = 0 the DC gain is the FE static strain (residual flexibility of the
     # modes above the third), and the third mode's resonance near 1 kHz appears in u -> y.
     p, fe, modal = paper
+    p = p.replace(design_modes=2)
     P = build_plant(p, n_channels=1, modal=modal)
-    assert p.design_modes == 2
     dc = freqresp(P.A(0.0), P.B_u, P.C_y, np.zeros((1, 1)), np.array([0.0]))[0, 0, 0].real
     eps_fe = (fe.C_y0 @ np.linalg.solve(fe.K_e, fe.B_u0))[0, 0]
     assert dc == pytest.approx(p.G_pa * p.G_sg * eps_fe, rel=1e-9)
@@ -247,7 +247,7 @@ def test_model_json_output(capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out["critical_load_N"]) == {"modal", "fe"}
     assert [r["load_N"] for r in out["first_resonance_hz"]] == [337.0, 2500.0, 3000.0]
-    assert out["plant_order"] == 38  # 19 per channel: two design modes (design_modes = 2)
+    assert out["plant_order"] == 34  # 17 per channel: the paper's one-mode design model (design_modes = 1)
     assert all(isinstance(r["modal"], float) and isinstance(r["fe"], float) for r in out["first_resonance_hz"])
 
 

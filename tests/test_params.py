@@ -21,12 +21,15 @@ def test_defaults_are_the_papers_values():
     assert (p.m_s, p.k_s, p.k_p, p.Theta) == (7.0, 6.2, 29.5e3, 5.0)
     assert (p.k_l_e, p.k_l_g, p.k_r_e, p.k_r_g) == (83.2e3, 22.1, 499.4e3, 63.9)
     assert (p.zeta_1, p.zeta_3, p.n_elements) == (6.3e-3, 6.2e-3, 32)
-    assert (p.F_x_m, p.F_x_min, p.F_x_max) == (2500.0, 337.0, 5000.0)
+    # F_x_max: the design polytope stops at 4300 N (the paper: 5000 N; docs/synthesis.md "Design range")
+    assert (p.F_x_m, p.F_x_min, p.F_x_max) == (2500.0, 337.0, 4300.0)
     assert (p.G_pa, p.G_sg, p.rf_order, p.rf_cutoff_hz, p.sg_order, p.sg_cutoff_hz) == (30.0, 2e4, 6, 2200.0, 7, 2000.0)
     assert (p.f_s, p.delay_samples, p.pade_order) == (5000.0, 1.5, 2)
     w = WeightParams()
     assert (w.W_d, w.W_u, w.W_n_a, w.W_n_b, w.W_n_p, w.W_n_fc_hz) == (2.2, 1.0, 1600.0, 1 / 75, 4, 400.0)
-    assert (w.W_y_a, w.W_y_b, w.W_y_p, w.W_y_fc_hz) == (1e-3, 5.0, 1, 400.0)
+    # W_y's corner is 200 Hz (the paper: 400 Hz) and W_r is our addition (docs/synthesis.md)
+    assert (w.W_y_a, w.W_y_b, w.W_y_p, w.W_y_fc_hz) == (1e-3, 5.0, 1, 200.0)
+    assert (w.W_r_a, w.W_r_b, w.W_r_p, w.W_r_fc_hz) == (100.0, 1 / 30, 2, 60.0)
 
 
 def test_every_issue_key_is_declared():

@@ -22,9 +22,9 @@ from synthesis.gainsched import (SynthesisError, SynthesisOptions, bisect_gamma,
 from synthesis.genplant import build_generalized_plant
 from synthesis.lmi import SolverChoice, closed_loop, rs_residual, solve_rs
 from synthesis.model.lti import freqresp
-from synthesis.params import DesignParams, ModelParams, WeightParams
+from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams
 from synthesis.verify import hinf_norm, verify_artifact
-from synthesis.weights import weight_eq46
+from synthesis.weights import W_r, weight_eq46
 
 # The issue: the LMI gamma at a single vertex equals hinfsyn's within 1 %; the one-channel
 # and 2x2 formulations agree within 1 %.
@@ -42,10 +42,10 @@ def design() -> DesignParams:
 
 @pytest.fixture(scope="module")
 def paper_design() -> DesignParams:
-    """The paper's one-mode design model: the LMI machinery tests run on it, because on the
-    two-mode default Clarabel fails ("error") near the single-vertex optimum at 5000 N
-    (shown feasible at 0.41, hinfsyn 0.254; docs/synthesis.md)."""
-    return DesignParams(model=ModelParams(design_modes=1))
+    """The paper's problem exactly: one-mode design model, vertices 337 and 5000 N, the weights of
+    Table 1 without our roll-off weight. The LMI machinery tests compare against hinfsyn on it."""
+    return DesignParams(model=ModelParams(design_modes=1, F_x_max=5000.0),
+                        weights=WeightParams(W_y_fc_hz=400.0, W_r_p=0))
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +66,35 @@ def test_weights_have_the_documented_gains():
         H = np.abs(freqresp(W.A, W.B, W.C, W.D, np.array([0.0, 1e9]))[:, 0, 0])
         assert H[0] == pytest.approx(1 / a, rel=1e-9)
         assert H[1] == pytest.approx(1 / b, rel=1e-6)
+
+
+def test_roll_off_weight_rises_through_the_third_mode_band_and_can_be_switched_off(design):
+    w = WeightParams()
+    W = W_r(w)
+    f = np.array([0.0, 50.0, 150.0, 500.0, 800.0, 1e9])
+    H = np.abs(freqresp(W.A, W.B, W.C, W.D, 2 * np.pi * f)[:, 0, 0])
+    assert H[0] == pytest.approx(1 / w.W_r_a, rel=1e-9) and H[-1] == pytest.approx(1 / w.W_r_b, rel=1e-6)
+    assert H[1] < 0.3 and 1.0 < H[2] < 3.0 and H[3] > 10.0 and H[4] > 15.0   # the documented shape
+    # z = [W_y y_t; W_u u; W_r u] per channel; W_r_p = 0 gives the paper's z = [W_y y_t; W_u u]
+    gp = build_generalized_plant(design, 2)
+    off = build_generalized_plant(DesignParams(model=design.model, weights=WeightParams(W_r_p=0)), 2)
+    assert gp.C1.shape[0] == 6 and off.C1.shape[0] == 4 and gp.order == off.order + 2 * W.n
+    # the W_r rows see only u: r_t,y = W_r u_y, r_t,z = W_r u_z
+    np.testing.assert_array_equal(gp.D12[4:], np.diag([W.D[0, 0]] * 2))
+    with pytest.raises(ParameterError, match="W_r_b < W_r_a"):
+        WeightParams(W_r_a=0.1, W_r_b=1.0)
+
+
+def test_shipped_controller_damps_every_observable_truth_plant_mode_up_to_4000_N():
+    # The roll-off weight's purpose: with the emulator's 4-mode truth plant (third mode at 818-1019 Hz)
+    # the sampled closed loop is stable; 0.9966 is the antisymmetric second mode, which neither the
+    # actuators nor the sensors see (the same radius as without a controller).
+    from hil._linear import closed_loop_radius
+    from hil.truth import build_truth_model
+
+    loads = [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]
+    shipped = closed_loop_radius(build_truth_model(), ControllerArtifact.load(DEFAULT_ARTIFACT), loads)
+    assert max(r["radius"] for r in shipped) < 0.998, shipped
 
 
 def test_generalized_plant_is_affine_with_constant_input_output_matrices(design):

@@ -38,9 +38,7 @@ class LPVPlant:
     (mm). The beam strain at the amplifier input is ``y_b = C_yb x + D_yb_u u + D_yb_d d``
     (eq. 19 with the static correction). ``blocks`` names the state slices of channel 0
     (``rf, beam, sg, rt``); channel k is offset by k times the channel order.
-    ``C_yt`` is the performance output y_t of the synthesis (V): ``C_y`` for the paper's one-mode
-    model; with ``design_modes = 2`` the first mode's strain through the amplifier gain,
-    ``G_sg C_y,m q_1``, so that the third mode is a path for stability but not a target of W_y.
+    ``C_yt`` is the performance output y_t of the synthesis (V): the measured strain ``C_y`` (eq. 42).
     """
 
     A_e: NDArray[np.float64]
@@ -137,7 +135,9 @@ def _channel(p: ModelParams, modal: ModalModel) -> tuple[dict[str, NDArray], dic
         C_y = C_sg
     C_q = np.zeros((1, n))
     C_q[:, b] = bss["C_q1_b"]
-    C_yt = C_y if p.design_modes == 1 else p.G_sg * bss["C_y_b"][0, 0] * C_q
+    # y_t is the measured strain for both design models: the paper reports q from strains (eq. 53),
+    # and a q_1-only y_t (tried with design_modes = 2) left ~0.02 mm of strain-q uncontrolled at DC.
+    C_yt = C_y
     return dict(A_e=A_e, A_g=A_g, B_u=B_u, B_d=B_d, C_y=C_y, C_q=C_q, C_yt=C_yt, C_yb=C_yb,
                 D_yb_u=np.asarray(D_yb_u), D_yb_d=np.asarray(D_yb_d)), blocks
 

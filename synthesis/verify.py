@@ -269,8 +269,13 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     return out
 
 
-def figure7(art: ControllerArtifact, design: DesignParams, path, loads_N=(337.0, 3000.0, 5000.0)) -> None:
-    """Paper Fig. 7: |d -> y_t| open and closed loop at the given loads, with the eq. 52 bound times gamma."""
+def figure7(art: ControllerArtifact, design: DesignParams, path, loads_N=None) -> None:
+    """Paper Fig. 7: |d -> y_t| open and closed loop at the given loads, with the eq. 52 bound times gamma.
+
+    Default loads: the paper's 337 and 3000 N and the artifact's upper vertex (the paper's 5000 N
+    lies outside the default design range; the controller is not defined there).
+    """
+    loads_N = (337.0, 3000.0, art.F_x_max) if loads_N is None else loads_N
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

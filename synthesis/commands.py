@@ -45,7 +45,7 @@ def _add_model(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model", help="build the beam-column model; critical loads, resonances, Fig. 5",
                        description="Build the FE -> modal -> electrical -> LPV plant chain of the paper "
                                    "(section 3) and report critical loads and first resonance frequencies.")
-    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the paper's values)")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults, docs/model.md)")
     p.add_argument("--loads", type=parse_loads, default=[337.0, 2500.0, 3000.0], metavar="F1,F2,...",
                    help="axial loads in N for the resonance table (default 337,2500,3000)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -109,7 +109,7 @@ def _add_synthesize(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synthesize", help="polytopic gain-scheduled H-inf synthesis; writes the controller artifact",
                        description="Synthesise the gain-scheduled H-infinity controller of the paper (section 4) "
                                    "as LMIs in cvxpy, discretise it for f_s, and write one .npz artifact.")
-    p.add_argument("--params", metavar="FILE.toml", help="parameter file with a [weights] table (default: paper)")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file with a [weights] table (default: the shipped defaults)")
     p.add_argument("--out", metavar="PATH", default="controller.npz", help="artifact path (default controller.npz)")
     p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel", help="conic solver (default clarabel)")
     p.add_argument("--channels", type=int, choices=[1, 2], default=1,
@@ -165,7 +165,7 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
                                    "continuous and discrete stability, LTI vertex bounds, the quadratic certificate "
                                    "of eq. 51, discretisation mismatch, controller poles. Exit 1 if a check fails.")
     p.add_argument("artifact", help="controller artifact (.npz)")
-    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the paper's values)")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults, docs/model.md)")
     p.add_argument("--loads", type=int, default=60, metavar="N", help="number of loads on the grid (default 60, >= 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write Fig. 7 (fig7_disturbance_response.png) into DIR")
@@ -189,6 +189,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     prog, update = _progress()
     with prog:
         report = verify_artifact(art, design, n_loads=args.loads, progress=update)
+    if report["params_differing_from_artifact"]:
+        print(f"warning: checked against parameters that differ from the artifact's recorded ones in "
+              f"{', '.join(report['params_differing_from_artifact'])}; pass the artifact's --params file",
+              file=sys.stderr)
     if args.plot:
         d = Path(args.plot)
         d.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,8 @@ def two_channel(result: SynthesisResult) -> list[VertexController]:
     if result.n_channels == 2:
         return list(result.controllers)
     return [VertexController(A=_block_diag2(k.A), B=_block_diag2(k.B), C=_block_diag2(k.C), D=_block_diag2(k.D),
-                             status=k.status, norm_A=k.norm_A, residual=k.residual, seconds=k.seconds)
+                             status=k.status, norm_A=k.norm_A, residual=k.residual, seconds=k.seconds,
+                             objective=k.objective)
             for k in result.controllers]
 
 

@@ -13,7 +13,8 @@ The numerical route, in order (each step's reason in its comment):
 4. Bisection on gamma over the feasibility problem :func:`synthesis.lmi.solve_rs`
    (Clarabel answers fixed-gamma feasibility cleanly where minimising gamma ends
    inaccurate). A solver failure counts as "not shown feasible".
-5. Back-off: gamma_design = ``backoff`` x gamma_bisection, solved again in the coordinates
+5. Back-off: gamma_design = ``backoff`` x gamma_bisection (then each of ``backoff_retry`` if the
+   design-level LMI fails; the one used is ``SynthesisResult.backoff_used``), solved again in the coordinates
    that balance the bisection's R and S against each other, with ``R S >= alpha^2`` and
    ``R, S <= beta``: this keeps I - X Y well conditioned for the reconstruction.
 6. Vertex controllers from :func:`synthesis.lmi.reconstruct_vertex` with common X, Y, M, N,
@@ -105,6 +106,7 @@ class SynthesisResult:
     projection: dict  # W (k x n), V (n x k): design state x_d = W x_s, x_s ~ V x_d (x_s: scaled plant state), omega_0, y_scale, X_cl
     beta_used: float
     seconds: dict[str, float] = field(default_factory=dict)
+    backoff_used: float = float("nan")  # gamma / gamma_bisection: options.backoff or one of backoff_retry
     bisection: list[dict] = field(default_factory=list)
     options: SynthesisOptions = field(default_factory=SynthesisOptions)
 
@@ -130,6 +132,8 @@ class SynthesisResult:
                 "design_order": self.design_order, "cond_I_minus_XY": self.cond_I_minus_XY,
                 "sigma_RS": list(self.sigma_RS), "beta_used": self.beta_used,
                 "controller_norm_A": [k.norm_A for k in self.controllers],
+                "backoff_used": self.backoff_used,
+                "reconstruction_objective": [k.objective for k in self.controllers],
                 "residuals": {"vertex_brl": [k.residual for k in self.controllers]},
                 "seconds": dict(self.seconds), "bisection": list(self.bisection), "options": asdict(self.options)}
 
@@ -168,7 +172,8 @@ def _to_physical(k: VertexController, omega_0: float, y_scale: float) -> VertexC
     """Undo s = omega_0 s~ and y~ = y / y_scale: K(s) = K~(s / omega_0) / y_scale."""
     r = math.sqrt(omega_0)
     return VertexController(A=k.A * omega_0, B=k.B * r / y_scale, C=k.C * r, D=k.D / y_scale,
-                            status=k.status, norm_A=k.norm_A * omega_0, residual=k.residual, seconds=k.seconds)
+                            status=k.status, norm_A=k.norm_A * omega_0, residual=k.residual, seconds=k.seconds,
+                            objective=k.objective)
 
 
 def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDArray[np.float64]:
@@ -351,6 +356,6 @@ def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisO
         n_channels=n_channels, F_x_min=gp.F_x_min, F_x_max=gp.F_x_max, controllers=ctrls,
         plant_order=gp.order, design_order=k, hankel_singular_values=[float(h) for h in coords["hsv"]],
         cond_I_minus_XY=float(np.linalg.cond(np.eye(k) - X @ Y)), sigma_RS=(float(sig.min()), float(sig.max())),
-        beta_used=beta_used, seconds=seconds, bisection=log, options=options,
+        beta_used=beta_used, seconds=seconds, bisection=log, options=options, backoff_used=backoff,
         projection={"W": np.linalg.inv(T2 @ T3) @ coords["W"], "V": coords["V"] @ T2 @ T3,
                     "omega_0": options.omega_0, "y_scale": coords["y_scale"], "X_cl": X_cl})

@@ -25,7 +25,8 @@ depend on the scheduling parameter (true here, see ``synthesis.genplant``):
    the same coordinates and any convex combination keeps the BRL with one common
    closed-loop Lyapunov matrix (the polytopic argument of Apkarian et al. 1995). Among
    the admissible controllers the one with the smallest ||A_K||_2 is taken: it bounds the
-   controller's pole magnitudes, which a 5 kHz discretisation needs.
+   controller's pole magnitudes, which a 5 kHz discretisation needs. When the solver fails on
+   that extra LMI, the one with the smallest Frobenius norm (``VertexController.objective``).
 3. :func:`brl_certificate` — the bounded real lemma of eq. 51 as an analysis LMI for
    given closed loops with one common X.
 
@@ -197,6 +198,7 @@ class VertexController:
     norm_A: float
     residual: float
     seconds: float
+    objective: str = "spectral"  # "spectral": min ||A_K||_2; "frobenius": the fallback, min ||A_K||_F
 
 
 def _sgc_lmi(v: Vertex, X: NDArray, Y: NDArray, gamma: float, Ah, Bh, Ch, Dh, lib):
@@ -230,7 +232,8 @@ def _controller_from_hats(v: Vertex, X, Y, M, N, Ah, Bh, Ch, Dh):
 
 def reconstruct_vertex(v: Vertex, X: NDArray, Y: NDArray, M: NDArray, N: NDArray, gamma: float,
                        solver: SolverChoice = SolverChoice()) -> VertexController:
-    """The vertex controller with the smallest ||A_K||_2 that meets the BRL at ``gamma`` with X, Y fixed.
+    """The vertex controller with the smallest ||A_K||_2 that meets the BRL at ``gamma`` with X, Y fixed
+    (the smallest ||A_K||_F if the solver fails on the spectral-norm LMI; see ``objective``).
 
     ``M N' = I - X Y`` must hold (``M``, ``N`` shared by all vertices).
     """
@@ -264,7 +267,7 @@ def reconstruct_vertex(v: Vertex, X: NDArray, Y: NDArray, M: NDArray, N: NDArray
     res = float(np.linalg.eigvalsh((Lv + Lv.T) / 2).max())
     A_K, B_K, C_K, D_K = _controller_from_hats(v, X, Y, M, N, *vals)
     return VertexController(A=A_K, B=B_K, C=C_K, D=D_K, status=status, norm_A=float(np.linalg.norm(A_K, 2)),
-                            residual=res, seconds=dt)
+                            residual=res, seconds=dt, objective=("spectral", "frobenius")[len(statuses) - 1])
 
 
 def closed_loop(v: Vertex, A_K: NDArray, B_K: NDArray, C_K: NDArray, D_K: NDArray

@@ -103,7 +103,8 @@ def from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
 class ModelParams:
     """Mechanical and electrical parameters of the beam-column plant (sections 2 and 3).
 
-    Defaults are the paper's values. Construct with keywords or from a mapping/TOML
+    Defaults are the paper's values, except ``F_x_max`` (4300 N, docs/synthesis.md) and the values
+    the paper does not give (marked "our choice"). Construct with keywords or from a mapping/TOML
     (:meth:`from_dict`, :func:`load_params`); every value is validated on construction.
     """
 
@@ -252,7 +253,7 @@ class WeightParams:
     W_r_p: int = declare(2, "", 0, 8, integer=True,
                          doc="roll-off weight order (0: no roll-off weight, the paper's eq. 45 alone)")
     W_r_fc_hz: float = declare(60.0, "Hz", 0.0, lo_open=True,
-                               doc="roll-off weight cut-off (|W_r| = 1 near 150 Hz, 12 at 500 Hz, 19 at 800 Hz)")
+                               doc="roll-off weight cut-off (|W_r| = 1 near 110 Hz, 1.8 at 150 Hz, 12 at 500 Hz, 19 at 800 Hz)")
 
     def __post_init__(self) -> None:
         validate_fields(self, "weights.")
@@ -295,7 +296,7 @@ class DesignParams:
 
 
 def load_params(path: str | Path | None = None) -> DesignParams:
-    """Load a parameter TOML file; ``None`` gives the paper's defaults.
+    """Load a parameter TOML file; ``None`` gives the defaults (the paper's values and our documented choices).
 
     Raises
     ------

@@ -41,7 +41,7 @@ from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
 from synthesis.params import DesignParams
 
-__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas"]
+__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas", "params_differing"]
 
 #: Relative accuracy asked of the H-inf norm computation.
 HINF_RTOL = 1e-6
@@ -128,6 +128,13 @@ def lti_vertex_gammas(design: DesignParams, F_x_min: float, F_x_max: float,
     return tuple(_lti_gamma(gp1.at(F), omega_0, y_scale, T) for F in (F_x_min, F_x_max))
 
 
+def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]:
+    """Keys whose value in the artifact's recorded parameters differs from ``design`` (missing counts)."""
+    recorded = {**art.meta.get("params", {}), **{f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}}
+    now = {**design.model.to_dict(), **{f"weights.{k}": v for k, v in design.weights.to_dict().items()}}
+    return sorted(k for k in set(recorded) | set(now) if recorded.get(k) != now.get(k))
+
+
 def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: int = 60, f_max_hz: float = 500.0,
                     certificate_margin: float = 1.01, solver: str = "clarabel",
                     omega_0: float = 2 * math.pi * 400.0,
@@ -147,7 +154,10 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     out: dict[str, Any] = {"gamma": art.gamma, "n_loads": n_loads, "F_x_range_N": [art.F_x_min, art.F_x_max],
                            "checked_as": ("one channel (2x2 controller is block diagonal with identical channels)"
                                           if identical else "per channel" if channels else "full 2x2"),
-                           "controller_states": art.n_states}
+                           "controller_states": art.n_states,
+                           # the checks use ``design``; an artifact synthesised with other parameters is
+                           # checked against a different model (e.g. an older default), so say so
+                           "params_differing_from_artifact": params_differing(art, design)}
     # --- frozen H-inf and continuous stability on the grid ---
     t0 = time.perf_counter()
     ctrl_list = channels if (channels is not None and not identical) else [ctrl]

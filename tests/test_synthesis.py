@@ -23,7 +23,7 @@ from synthesis.genplant import build_generalized_plant
 from synthesis.lmi import SolverChoice, closed_loop, rs_residual, solve_rs
 from synthesis.model.lti import freqresp
 from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams
-from synthesis.verify import hinf_norm, verify_artifact
+from synthesis.verify import hinf_norm, params_differing, verify_artifact
 from synthesis.weights import W_r, weight_eq46
 
 # The issue: the LMI gamma at a single vertex equals hinfsyn's within 1 %; the one-channel
@@ -95,6 +95,13 @@ def test_shipped_controller_damps_every_observable_truth_plant_mode_up_to_4000_N
     loads = [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]
     shipped = closed_loop_radius(build_truth_model(), ControllerArtifact.load(DEFAULT_ARTIFACT), loads)
     assert max(r["radius"] for r in shipped) < 0.998, shipped
+
+
+def test_verify_names_parameters_that_differ_from_the_artifacts():
+    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    assert params_differing(shipped, DesignParams()) == []  # shipped = what the defaults synthesise
+    older = DesignParams(model=ModelParams(F_x_max=5000.0), weights=WeightParams(W_r_p=0))
+    assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
 
 
 def test_generalized_plant_is_affine_with_constant_input_output_matrices(design):

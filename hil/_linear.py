@@ -16,7 +16,7 @@ import numpy as np
 from hil.emulator import _discretise
 from hil.truth import TruthModel
 
-__all__ = ["closed_loop_radius"]
+__all__ = ["closed_loop_radius", "loop_gain"]
 
 
 def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dict]:
@@ -50,3 +50,19 @@ def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dic
         out.append({"F_x_N": float(F), "radius": float(abs(ev[k])),
                     "frequency_hz": float(abs(np.angle(ev[k])) / (2 * math.pi * T))})
     return out
+
+
+def loop_gain(model: TruthModel, art, F_x: float, f_hz) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, L)`` at frequencies ``f_hz`` (Hz): the artifact's continuous controller K(F_x) (y channel,
+    V/V) and the loop gain L = K P_truth with the truth plant's u -> y response (delay included).
+
+    |L| < 1 through the third mode's band (818-1019 Hz) is what the roll-off weight W_r is for.
+    """
+    F = float(min(max(F_x, art.F_x_min), art.F_x_max))  # the runtime clamps F_x
+    A = art.A_e + F * art.A_g
+    B = art.B_e + F * art.B_g
+    C = art.C_e + F * art.C_g
+    D = art.D_e + F * art.D_g
+    f = np.asarray(f_hz, float)
+    K = np.array([(C @ np.linalg.solve(2j * np.pi * fi * np.eye(A.shape[0]) - A, B) + D)[0, 0] for fi in f])
+    return K, K * model.frequency_response_u_to_y(F_x, f)

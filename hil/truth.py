@@ -211,6 +211,23 @@ class TruthModel:
         rho = max(float(np.max(np.abs(np.linalg.eigvals(self.continuous_matrix(F))))) for F in (0.0, self.params.F_x_max))
         return max(self.plant.min_substeps, int(math.ceil(rho * T / RK4_OMEGA_H_MAX)))
 
+    def frequency_response_u_to_y(self, F_x: float, f_hz: NDArray) -> NDArray[np.complex128]:
+        """Linear u -> y response of one plane at load F_x (N), frequencies in Hz (V/V, no voltage limit).
+
+        Real-time output u -> G_rf -> G_pa -> beam (all modes, residual flexibility) -> G_sg, and the
+        emulator's effective delay of 1.5 samples as exp(-1.5 s T) (sampled at t_k, u_k held from t_k+1).
+        """
+        p = self.params
+        Kb = self.K_e_m - F_x * self.K_g_m
+        out = np.empty(len(f_hz), complex)
+        for i, f in enumerate(np.asarray(f_hz, float)):
+            s = 2j * np.pi * f
+            rf = (self.rf.C @ np.linalg.solve(s * np.eye(self.rf.n) - self.rf.A, self.rf.B) + self.rf.D)[0, 0]
+            sg = (self.sg.C @ np.linalg.solve(s * np.eye(self.sg.n) - self.sg.A, self.sg.B) + self.sg.D)[0, 0]
+            eta = np.linalg.solve(s * s * np.eye(self.n_modes) + s * self.D_m + Kb, self.b_u)
+            out[i] = sg * (self.c_strain @ eta + self.r_u) * p.G_pa * rf * np.exp(-1.5 * s / p.f_s)
+        return out
+
     def static_gains(self, F_x: float) -> tuple[float, float]:
         """Static response per N mm of disturbance moment at load F_x (N), u = 0.
 

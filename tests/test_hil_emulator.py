@@ -171,6 +171,21 @@ def test_bad_profile_specs():
         parse_profile("/nonexistent/profile.csv")
 
 
+def test_truth_frequency_response_is_the_fe_static_strain_at_dc_and_has_the_third_resonance():
+    from synthesis.model.fe import build_plane_fe
+
+    m = build_truth_model()
+    p = m.params
+    fe = build_plane_fe(p)
+    eps_fe = (fe.C_y0 @ np.linalg.solve(fe.K_e, fe.B_u0))[0, 0]  # modes + residual flexibility = FE at F_x = 0
+    H = m.frequency_response_u_to_y(0.0, np.array([0.0]))[0]
+    assert H.real == pytest.approx(p.G_pa * p.G_sg * eps_fe, rel=1e-9) and abs(H.imag) < 1e-12
+    f = np.arange(700.0, 1200.0, 1.0)
+    for F, f3 in ((337.0, 1019.0), (5000.0, 818.0)):  # the FE's third mode at these loads (docs/model.md)
+        peak = f[np.argmax(np.abs(m.frequency_response_u_to_y(F, f)))]
+        assert peak == pytest.approx(f3, abs=15.0)
+
+
 def test_linear_check_reduces_to_the_plant_without_a_controller():
     from hil._linear import closed_loop_radius
     from hil.experiments import passive_artifact

@@ -89,12 +89,17 @@ def test_shipped_controller_damps_every_observable_truth_plant_mode_up_to_4000_N
     # The roll-off weight's purpose: with the emulator's 4-mode truth plant (third mode at 818-1019 Hz)
     # the sampled closed loop is stable; 0.9966 is the antisymmetric second mode, which neither the
     # actuators nor the sensors see (the same radius as without a controller).
-    from hil._linear import closed_loop_radius
+    from hil._linear import closed_loop_radius, loop_gain
     from hil.truth import build_truth_model
 
     loads = [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]
-    shipped = closed_loop_radius(build_truth_model(), ControllerArtifact.load(DEFAULT_ARTIFACT), loads)
+    m, art = build_truth_model(), ControllerArtifact.load(DEFAULT_ARTIFACT)
+    shipped = closed_loop_radius(m, art, loads)
     assert max(r["radius"] for r in shipped) < 0.998, shipped
+    # up to 3800 N it does so by gain: the loop gain stays below 1 through the third mode's band
+    # (at 3900-4000 N it reaches 0.97-1.05 there, with a phase of about +40 deg: stable by phase)
+    f = np.arange(700.0, 1201.0, 5.0)
+    assert max(float(np.abs(loop_gain(m, art, F, f)[1]).max()) for F in loads if F <= 3800.0) < 1.0
 
 
 def test_verify_names_parameters_that_differ_from_the_artifacts():

@@ -51,6 +51,7 @@ import scipy.linalg
 from synthesis.genplant import Vertex
 
 __all__ = ["SolverChoice", "RSSolution", "solve_rs", "rs_residual", "rs_balancing", "reconstruct_vertex",
+           "solve_rs_rate_bounded",
            "VertexController", "brl_certificate", "brl_residual", "closed_loop", "SOLVERS"]
 
 #: Accepted solver names (lower case, as on the command line) -> cvxpy solver.
@@ -173,6 +174,72 @@ def solve_rs(vertices: Sequence[Vertex], gamma: float, *, alpha: float = 1.0, be
             return RSSolution(status, gamma, Rv, Sv, dt, res)
         return RSSolution(f"{status}_rejected", gamma, None, None, dt, res)
     return RSSolution(status, gamma, None, None, dt, float("nan"))
+
+
+def _interpolated(v0: Vertex, v1: Vertex, lam: float) -> Vertex:
+    return Vertex(A=(1 - lam) * v0.A + lam * v1.A, B1=v0.B1, B2=v0.B2, C1=v0.C1, C2=v0.C2, D11=v0.D11,
+                  D12=v0.D12, D21=v0.D21)
+
+
+def _rate_bounded_blocks(v0: Vertex, v1: Vertex, R, S0, S1, gamma: float, rate: float, grid: NDArray, lib) -> list:
+    """R-LMIs at both vertices; S-LMIs with S(lam) = S0 + lam S1 and +-rate * S1 at every grid point."""
+    out = []
+    for v in (v0, v1):
+        out.append(_rs_blocks(v, R, R, gamma, lib)[0])
+    bmat = cp.bmat if lib is cp else np.block
+    m1, p1 = v0.B1.shape[1], v0.C1.shape[0]
+    _, N_S = _null_bases(v0)
+    T_S = scipy.linalg.block_diag(N_S, np.eye(p1))
+    for lam in grid:
+        v = _interpolated(v0, v1, float(lam))
+        S = S0 + float(lam) * S1
+        for sign in (1.0, -1.0):
+            M_S = bmat([[v.A.T @ S + S @ v.A + sign * rate * S1, S @ v.B1, v.C1.T],
+                        [v.B1.T @ S, -gamma * np.eye(m1), v.D11.T],
+                        [v.C1, v.D11, -gamma * np.eye(p1)]])
+            out.append(T_S.T @ M_S @ T_S)
+    return out
+
+
+def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: float, grid: int = 7,
+                          beta_max: float = 1e6, solver: SolverChoice = SolverChoice()) -> tuple[str, float]:
+    """Analysis: is level ``gamma`` reachable when F_x(t) varies at a bounded rate? (Not used by the synthesis.)
+
+    The quadratic problem of :func:`solve_rs` holds for arbitrarily fast F_x(t). Here S depends
+    affinely on the normalised load, ``S(lam) = S0 + lam S1`` (lam = 0, 1 at the two vertices), R is
+    constant, and ``|d lam/dt| <= rate`` (in the vertices' time unit, e.g. scaled time); the S-LMI
+    then gains the term ``+-rate S1`` and is imposed on ``grid`` equally spaced loads (a gridded
+    condition: it is not a proof between the grid points). With S1 = 0 it is the quadratic problem,
+    so it is feasible whenever :func:`solve_rs` is. Its controller would not be affine in F_x (the
+    artifact's form), which is why the synthesis does not use it; it measures what the
+    arbitrary-rate assumption costs. Returns ``(status, residual)``; the residual is the largest
+    eigenvalue of all LMIs at the returned values (negative: feasible with margin), NaN without a solution.
+    """
+    if rate < 0:
+        raise ValueError(f"rate must be >= 0, got {rate}")
+    if grid < 2:
+        raise ValueError(f"grid must be >= 2 points, got {grid}")
+    v0, v1 = vertices
+    n = v0.n
+    lams = np.linspace(0.0, 1.0, grid)
+    R = cp.Variable((n, n), symmetric=True)
+    S0 = cp.Variable((n, n), symmetric=True)
+    S1 = cp.Variable((n, n), symmetric=True)
+    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
+            for L in _rate_bounded_blocks(v0, v1, R, S0, S1, gamma, rate, lams, cp)]
+    I = np.eye(n)
+    for lam in (0.0, 1.0):  # affine in lam: the end points suffice
+        cons += [cp.bmat([[R, I], [I, S0 + lam * S1]]) >> 0, S0 + lam * S1 << beta_max * I]
+    cons.append(R << beta_max * I)
+    status = solver.solve(cp.Problem(cp.Minimize(0), cons))
+    if status not in _ACCEPTED or R.value is None:
+        return status, float("nan")
+    Rv, S0v, S1v = ((X.value + X.value.T) / 2 for X in (R, S0, S1))
+    worst = max(float(np.linalg.eigvalsh((L + L.T) / 2).max())
+                for L in _rate_bounded_blocks(v0, v1, Rv, S0v, S1v, gamma, rate, lams, np))
+    for lam in (0.0, 1.0):
+        worst = max(worst, -float(np.linalg.eigvalsh(np.block([[Rv, I], [I, S0v + lam * S1v]])).min()))
+    return status, worst
 
 
 def rs_balancing(R: NDArray, S: NDArray) -> tuple[NDArray, NDArray]:

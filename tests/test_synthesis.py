@@ -109,6 +109,23 @@ def test_verify_names_parameters_that_differ_from_the_artifacts():
     assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
 
 
+def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
+    # What the paper's arbitrary-rate (quadratic) guarantee costs on the default design problem:
+    # with S(F_x) affine and |dF_x/dt| <= 1e5 N/s (the step's ~58 000 N/s peak rate, with margin),
+    # gamma = 4 is feasible on a 7-point grid, while the quadratic problem is not (its bisection ends near 14.6).
+    from synthesis.lmi import solve_rs_rate_bounded
+
+    opts = SynthesisOptions()
+    gp = build_generalized_plant(design, 1)
+    verts, _ = design_coordinates(gp, opts)
+    rate = 1e5 / (opts.omega_0 * (gp.F_x_max - gp.F_x_min))  # d lambda / d(scaled time)
+    status, residual = solve_rs_rate_bounded(verts, 4.0, rate=rate)
+    assert status == "optimal" and residual < -1e-6
+    assert not solve_rs(verts, 4.0).feasible
+    with pytest.raises(ValueError, match="rate"):
+        solve_rs_rate_bounded(verts, 4.0, rate=-1.0)
+
+
 def test_generalized_plant_is_affine_with_constant_input_output_matrices(design):
     gp = build_generalized_plant(design, 2)
     v0, v1 = gp.vertices()

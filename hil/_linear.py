@@ -15,6 +15,7 @@ import numpy as np
 
 from hil.emulator import _discretise
 from hil.truth import TruthModel
+from synthesis.model.lti import freqresp
 
 __all__ = ["closed_loop_radius", "loop_gain"]
 
@@ -58,11 +59,6 @@ def loop_gain(model: TruthModel, art, F_x: float, f_hz) -> tuple[np.ndarray, np.
 
     |L| < 1 through the third mode's band (818-1019 Hz) is what the roll-off weight W_r is for.
     """
-    F = float(min(max(F_x, art.F_x_min), art.F_x_max))  # the runtime clamps F_x
-    A = art.A_e + F * art.A_g
-    B = art.B_e + F * art.B_g
-    C = art.C_e + F * art.C_g
-    D = art.D_e + F * art.D_g
     f = np.asarray(f_hz, float)
-    K = np.array([(C @ np.linalg.solve(2j * np.pi * fi * np.eye(A.shape[0]) - A, B) + D)[0, 0] for fi in f])
+    K = freqresp(*art.continuous_at(min(max(F_x, art.F_x_min), art.F_x_max)), 2 * np.pi * f)[:, 0, 0]  # clamped
     return K, K * model.frequency_response_u_to_y(F_x, f)

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from synthesis.model.electrical import reconstruction_filter, strain_amplifier_filter
 from synthesis.model.fe import PlaneFE, build_plane_fe
-from synthesis.model.lti import SS
+from synthesis.model.lti import SS, freqresp
 from synthesis.model.modal import build_modal_model, residual_flexibility
 from synthesis.params import ModelParams, ParameterError, declare as _p, from_mapping as _from_mapping, validate_fields as _validate_fields
 
@@ -218,15 +218,12 @@ class TruthModel:
         emulator's effective delay of 1.5 samples as exp(-1.5 s T) (sampled at t_k, u_k held from t_k+1).
         """
         p = self.params
+        w = 2 * np.pi * np.asarray(f_hz, float)
+        rf, sg = (freqresp(g.A, g.B, g.C, g.D, w)[:, 0, 0] for g in (self.rf, self.sg))
         Kb = self.K_e_m - F_x * self.K_g_m
-        out = np.empty(len(f_hz), complex)
-        for i, f in enumerate(np.asarray(f_hz, float)):
-            s = 2j * np.pi * f
-            rf = (self.rf.C @ np.linalg.solve(s * np.eye(self.rf.n) - self.rf.A, self.rf.B) + self.rf.D)[0, 0]
-            sg = (self.sg.C @ np.linalg.solve(s * np.eye(self.sg.n) - self.sg.A, self.sg.B) + self.sg.D)[0, 0]
-            eta = np.linalg.solve(s * s * np.eye(self.n_modes) + s * self.D_m + Kb, self.b_u)
-            out[i] = sg * (self.c_strain @ eta + self.r_u) * p.G_pa * rf * np.exp(-1.5 * s / p.f_s)
-        return out
+        beam = np.array([self.c_strain @ np.linalg.solve(-wi * wi * np.eye(self.n_modes) + 1j * wi * self.D_m + Kb,
+                                                         self.b_u) for wi in w]) + self.r_u
+        return sg * beam * p.G_pa * rf * np.exp(-1.5j * w / p.f_s)
 
     def static_gains(self, F_x: float) -> tuple[float, float]:
         """Static response per N mm of disturbance moment at load F_x (N), u = 0.

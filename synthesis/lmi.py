@@ -101,20 +101,34 @@ def _null_bases(v: Vertex) -> tuple[NDArray, NDArray]:
     return N_R, N_S
 
 
-def _rs_blocks(v: Vertex, R, S, gamma: float, lib) -> tuple:
-    """The two projected LMI matrices at one vertex (``lib`` is cvxpy or numpy)."""
+def _r_block(v: Vertex, R, gamma: float, lib):
+    """The projected R-LMI matrix at one vertex (``lib`` is cvxpy or numpy)."""
     m1, p1 = v.B1.shape[1], v.C1.shape[0]
     bmat = cp.bmat if lib is cp else np.block
-    N_R, N_S = _null_bases(v)
+    N_R, _ = _null_bases(v)
     M_R = bmat([[v.A @ R + R @ v.A.T, R @ v.C1.T, v.B1],
                 [v.C1 @ R, -gamma * np.eye(p1), v.D11],
                 [v.B1.T, v.D11.T, -gamma * np.eye(m1)]])
-    M_S = bmat([[v.A.T @ S + S @ v.A, S @ v.B1, v.C1.T],
+    T_R = scipy.linalg.block_diag(N_R, np.eye(m1))
+    return T_R.T @ M_R @ T_R
+
+
+def _s_block(v: Vertex, S, gamma: float, lib, S_dot=None):
+    """The projected S-LMI matrix at one vertex; ``S_dot`` adds dS/dt to A' S + S A (rate-bounded case)."""
+    m1, p1 = v.B1.shape[1], v.C1.shape[0]
+    bmat = cp.bmat if lib is cp else np.block
+    _, N_S = _null_bases(v)
+    lyap = v.A.T @ S + S @ v.A if S_dot is None else v.A.T @ S + S @ v.A + S_dot
+    M_S = bmat([[lyap, S @ v.B1, v.C1.T],
                 [v.B1.T @ S, -gamma * np.eye(m1), v.D11.T],
                 [v.C1, v.D11, -gamma * np.eye(p1)]])
-    T_R = scipy.linalg.block_diag(N_R, np.eye(m1))
     T_S = scipy.linalg.block_diag(N_S, np.eye(p1))
-    return T_R.T @ M_R @ T_R, T_S.T @ M_S @ T_S
+    return T_S.T @ M_S @ T_S
+
+
+def _rs_blocks(v: Vertex, R, S, gamma: float, lib) -> tuple:
+    """The two projected LMI matrices at one vertex (``lib`` is cvxpy or numpy)."""
+    return _r_block(v, R, gamma, lib), _s_block(v, S, gamma, lib)
 
 
 @dataclass(frozen=True)
@@ -183,21 +197,11 @@ def _interpolated(v0: Vertex, v1: Vertex, lam: float) -> Vertex:
 
 def _rate_bounded_blocks(v0: Vertex, v1: Vertex, R, S0, S1, gamma: float, rate: float, grid: NDArray, lib) -> list:
     """R-LMIs at both vertices; S-LMIs with S(lam) = S0 + lam S1 and +-rate * S1 at every grid point."""
-    out = []
-    for v in (v0, v1):
-        out.append(_rs_blocks(v, R, R, gamma, lib)[0])
-    bmat = cp.bmat if lib is cp else np.block
-    m1, p1 = v0.B1.shape[1], v0.C1.shape[0]
-    _, N_S = _null_bases(v0)
-    T_S = scipy.linalg.block_diag(N_S, np.eye(p1))
+    out = [_r_block(v, R, gamma, lib) for v in (v0, v1)]
     for lam in grid:
         v = _interpolated(v0, v1, float(lam))
         S = S0 + float(lam) * S1
-        for sign in (1.0, -1.0):
-            M_S = bmat([[v.A.T @ S + S @ v.A + sign * rate * S1, S @ v.B1, v.C1.T],
-                        [v.B1.T @ S, -gamma * np.eye(m1), v.D11.T],
-                        [v.C1, v.D11, -gamma * np.eye(p1)]])
-            out.append(T_S.T @ M_S @ T_S)
+        out += [_s_block(v, S, gamma, lib, S_dot=sign * rate * S1) for sign in (1.0, -1.0)]
     return out
 
 

@@ -270,7 +270,8 @@ def build_truth_model(config: PlantConfig | None = None) -> TruthModel:
     if n == fe.n_dof:
         r_u = r_d = 0.0  # the full model has no truncated modes (the difference above is round-off)
     w2_cr = scipy.linalg.eigh(fe.K_g, fe.K_e, eigvals_only=True)
-    design = build_modal_model(p, fe)
+    # only C_y,m (q from strains, eq. 53) is used, which the FE fit keeps: take the plain projection
+    design = build_modal_model(p.replace(design_model_fit=0), fe)
     return TruthModel(
         config=config, n_modes=n, omega_m=omega, K_e_m=K_e_m, K_g_m=phi.T @ fe.K_g @ phi,
         D_m=phi.T @ fe.D_zeta @ phi, b_u=phi.T @ fe.B_u0[:, 0], b_d=phi.T @ fe.B_d0[:, 0],

@@ -12,6 +12,8 @@ import math
 import sys
 from typing import Any
 
+from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S
+
 __all__ = ["add_subcommands", "parse_loads", "print_json", "UsageError"]
 
 
@@ -115,23 +117,27 @@ def _add_synthesize(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel", help="conic solver (default clarabel)")
     p.add_argument("--channels", type=int, choices=[1, 2], default=1,
                    help="1: synthesise one channel and assemble y/z (default); 2: the full 2x2 problem")
-    p.add_argument("--load-rate", type=_positive_float, metavar="N_PER_S", default=None,
-                   help="bounded-rate synthesis: |dF_x/dt| <= N_PER_S (N/s) with a load-dependent Lyapunov matrix, "
-                        "the controller scheduled piecewise-affinely on --rate-grid loads (default: arbitrary rate, "
-                        "one Lyapunov matrix, affine controller: the paper)")
+    p.add_argument("--load-rate", type=_load_rate, metavar="N_PER_S|arbitrary", default=DEFAULT_LOAD_RATE_N_PER_S,
+                   help="bound on |dF_x/dt| in N/s: a load-dependent Lyapunov matrix, the controller scheduled "
+                        f"piecewise-affinely on --rate-grid loads (default {DEFAULT_LOAD_RATE_N_PER_S:g} N/s, "
+                        "the paper's step peaks at 5.5e4 N/s); 'arbitrary': one Lyapunov matrix for arbitrarily "
+                        "fast loads and one affine controller (the paper's formulation)")
     p.add_argument("--rate-grid", type=int, default=None, metavar="N",
-                   help="with --load-rate: loads of the bounded-rate LMIs and knots of the schedule (default 7, >= 2)")
+                   help="loads of the bounded-rate LMIs and knots of the schedule (default 7, >= 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_synthesize)
 
 
-def _positive_float(text: str) -> float:
+def _load_rate(text: str) -> float | None:
+    """``--load-rate``: a finite number > 0 (N/s), or ``arbitrary`` (None: the quadratic synthesis)."""
+    if text.strip().lower() == "arbitrary":
+        return None
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (N/s) or 'arbitrary', got {text!r}") from None
     if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0 (N/s) or 'arbitrary', got {text!r}")
     return v
 
 
@@ -150,7 +156,8 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     try:
         with prog:
             if args.rate_grid is not None and args.load_rate is None:
-                raise _cli_error("--rate-grid needs --load-rate (the arbitrary-rate synthesis has no load grid)")
+                raise _cli_error("--rate-grid needs a bounded --load-rate (the arbitrary-rate synthesis has no "
+                                 "load grid)")
             grid = 7 if args.rate_grid is None else args.rate_grid
             if grid < 2:
                 raise _cli_error(f"--rate-grid: expected >= 2 loads, got {grid}")
@@ -192,6 +199,9 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loads", type=int, default=60, metavar="N", help="number of loads on the grid (default 60, >= 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write Fig. 7 (fig7_disturbance_response.png) into DIR")
+    p.add_argument("--quick", action="store_true",
+                   help="skip the fresh analysis LMI of the certificate (~2 of the ~3 min for a bounded-rate "
+                        "artifact); the recorded Lyapunov matrix is still re-checked by eigenvalues")
     p.set_defaults(func=_cmd_verify)
 
 
@@ -211,7 +221,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         raise _cli_error(f"cannot use artifact {args.artifact!r}: {exc}")
     prog, update = _progress()
     with prog:
-        report = verify_artifact(art, design, n_loads=args.loads, progress=update)
+        report = verify_artifact(art, design, n_loads=args.loads, analysis_lmi=not args.quick, progress=update)
     if report["params_differing_from_artifact"]:
         print(f"warning: checked against parameters that differ from the artifact's recorded ones in "
               f"{', '.join(report['params_differing_from_artifact'])}; pass the artifact's --params file",

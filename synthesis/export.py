@@ -26,10 +26,13 @@ from synthesis.gainsched import SynthesisResult
 from synthesis.lmi import VertexController
 from synthesis.params import DesignParams
 
-__all__ = ["two_channel", "build_artifact", "DEFAULT_ARTIFACT", "vertex_matrices"]
+__all__ = ["two_channel", "build_artifact", "DEFAULT_ARTIFACT", "QUADRATIC_ARTIFACT", "vertex_matrices"]
 
 #: The shipped controller for the paper's parameters (``beamctl synthesize`` reproduces it).
 DEFAULT_ARTIFACT = Path(__file__).resolve().parent.parent / "rt_core" / "data" / "controller_default.npz"
+#: The paper's formulation, shipped beside the default: arbitrary load rate, one affine controller,
+#: on the paper's projection (``beamctl synthesize --params examples/paper_quadratic.toml --load-rate arbitrary``).
+QUADRATIC_ARTIFACT = DEFAULT_ARTIFACT.with_name("controller_quadratic.npz")
 
 
 def _block_diag2(M: NDArray) -> NDArray:

@@ -40,10 +40,10 @@ from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
 from synthesis.lmi import (RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
                            rs_balancing, solve_rs, solve_rs_rate_bounded)
-from synthesis.params import DesignParams
+from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams
 
 __all__ = ["SynthesisOptions", "SynthesisResult", "SynthesisError", "synthesize", "design_coordinates", "bisect_gamma",
-           "balanced_truncation_transform", "lyapunov_factors"]
+           "balanced_truncation_transform", "lyapunov_factors", "DEFAULT_LOAD_RATE_N_PER_S"]
 
 
 class SynthesisError(RuntimeError):
@@ -68,10 +68,12 @@ class SynthesisOptions:
     beta_max: float = 1e6        # bound on R, S during bisection (balanced coordinates)
     beta_interior: tuple[float, ...] = (1e4, 1e5, 1e6)  # bounds tried for the interior solution
     beta_design: tuple[float, ...] = (1e3, 3e3, 1e4, 3e4, 1e5, 1e6)  # bounds tried, in order, with alpha
-    # None: quadratic performance for arbitrarily fast F_x(t), one Lyapunov matrix (the paper).
-    # A number: |dF_x/dt| <= load_rate_N_per_s, Lyapunov matrix affine in F_x, LMIs on ``rate_grid``
-    # equally spaced loads; the controller is then scheduled piecewise-affinely on those loads.
-    load_rate_N_per_s: float | None = None
+    # A number (default 1e5 N/s): |dF_x/dt| <= load_rate_N_per_s, Lyapunov matrix affine in F_x, LMIs
+    # on ``rate_grid`` equally spaced loads; the controller is scheduled piecewise-affinely on those
+    # loads. The paper's step has a peak rate of 5.5e4 N/s, its ramp 20 N/s (docs/synthesis.md).
+    # None: quadratic performance for arbitrarily fast F_x(t), one Lyapunov matrix, one affine
+    # controller (the paper's formulation, ~5x more conservative here).
+    load_rate_N_per_s: float | None = DEFAULT_LOAD_RATE_N_PER_S
     rate_grid: int = 7           # loads of the gridded LMIs = knots of the exported schedule (>= 2)
     # back-offs tried in order by the rate-bounded branch: its controller LMI (SGC variables affine
     # in the load, both rate signs) fails closer to the optimum (measured: Clarabel "error" at 1.15)

@@ -35,10 +35,16 @@ __all__ = [
     "DesignParams",
     "load_params",
     "G_PER_T",
+    "DEFAULT_LOAD_RATE_N_PER_S",
     "declare",
     "validate_fields",
     "from_mapping",
 ]
+
+#: N/s, the default bound on |dF_x/dt| of the synthesis (``SynthesisOptions.load_rate_N_per_s``): the
+#: paper's step experiment peaks at 5.5e4 N/s (hil.profiles), its ramp runs at 20 N/s; 1e5 N/s covers
+#: both with a factor 1.8 (docs/synthesis.md "Load rate"). Declared here, with no heavy imports, for the CLI.
+DEFAULT_LOAD_RATE_N_PER_S = 1.0e5
 
 #: grams per tonne: the one conversion from the paper's g and g/mm^3 to the model's t.
 G_PER_T = 1.0e6
@@ -137,12 +143,13 @@ class ModelParams:
                                     "static correction (default; spillover of the third mode is kept out by the "
                                     "roll-off weight W_r); 2 = also the third (second symmetric) mode, whose "
                                     "load-dependent frequency makes the quadratic (arbitrary-rate) gamma ~30x larger")
-    design_model_fit: int = declare(0, "", 0, 1, integer=True,
-                                    doc="0 = the paper's one-mode projection at F_x,m with static correction "
-                                        "(default); 1 = the same one-mode form with its modal stiffness, load "
-                                        "coefficient, input gains and feedthroughs fitted to the FE frequency "
-                                        "response over 337-3700 N and 0-300 Hz (our choice, design_modes = 1 only; "
-                                        "docs/model.md)")
+    design_model_fit: int = declare(1, "", 0, 1, integer=True,
+                                    doc="1 = the paper's one-mode form with its modal stiffness, load coefficient, "
+                                        "input gains and feedthroughs fitted to the FE frequency response over "
+                                        "337-3700 N and 0-300 Hz (default, our choice: the projection is 15-20 % "
+                                        "high at DC and up to 1.26x low at 100-150 Hz near F_x,cr; design_modes = 1 "
+                                        "only; docs/model.md); 0 = the paper's projection at F_x,m with static "
+                                        "correction")
     # --- loads (sections 2, 3.2) ---
     F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
     F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")

@@ -155,16 +155,25 @@ def _preconditioned(loops: list[tuple], P: NDArray) -> list[tuple] | None:
     return [(Ti @ A @ T, Ti @ B, C @ T, D) for A, B, C, D in loops]
 
 
+#: What an artifact that predates a parameter key was synthesised with: the behaviour of the code
+#: before the key was added (design_model_fit arrived with the default 0, the paper's projection,
+#: and became 1 later).
+VALUES_BEFORE_KEY: dict[str, float | int] = {"design_model_fit": 0}
+
+
 def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]:
     """Keys whose value in the artifact's recorded parameters differs from ``design`` (missing counts).
 
-    A key the artifact does not record because it predates that parameter is not counted when
-    ``design`` has the parameter's default: defaults of new parameters keep the old behaviour.
+    A key the artifact does not record because it predates that parameter counts with the value
+    the code had before the key existed (:data:`VALUES_BEFORE_KEY`), or, for a key not listed
+    there, is not counted when ``design`` has the parameter's default.
     """
     def flat(d: DesignParams) -> dict:
         return {**d.model.to_dict(), **{f"weights.{k}": v for k, v in d.weights.to_dict().items()}}
 
-    recorded = {**art.meta.get("params", {}), **{f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}}
+    params = art.meta.get("params", {})
+    recorded = {**({k: v for k, v in VALUES_BEFORE_KEY.items() if k not in params} if params else {}),
+                **params, **{f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}}
     now, default = flat(design), flat(DesignParams())
     return sorted(k for k in set(recorded) | set(now) if recorded.get(k) != now.get(k)
                   and not (k not in recorded and k in default and now.get(k) == default[k]))
@@ -172,9 +181,14 @@ def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]
 
 def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: int = 60, f_max_hz: float = 500.0,
                     certificate_margin: float = 1.01, solver: str = "clarabel",
-                    omega_0: float = 2 * math.pi * 400.0,
+                    omega_0: float = 2 * math.pi * 400.0, analysis_lmi: bool = True,
                     progress: Callable[[str, float], None] | None = None) -> dict[str, Any]:
-    """Run every check of the module docstring; returns a JSON-ready dict with ``passed``."""
+    """Run every check of the module docstring; returns a JSON-ready dict with ``passed``.
+
+    ``analysis_lmi=False`` skips the fresh analysis LMI of the certificate (for a rate-bounded
+    artifact on the default 7-load grid it takes ~2 min of the ~3 min); the recorded Lyapunov
+    matrix is still re-checked by eigenvalues, and ``certified`` then rests on that alone.
+    """
     if n_loads < 2:
         raise ValueError(f"n_loads must be >= 2, got {n_loads}")
     say = progress or (lambda msg, frac: None)
@@ -299,18 +313,22 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
             P1 = np.asarray(dm["X_cl_1"], dtype=float) - X_cl
             res_rec = brl_rate_residual(loops, lams, X_cl, P1, g_cert, rate)
             cert.update(recorded_X_residual=res_rec, load_rate_N_per_s=dm.get("load_rate_N_per_s"), grid_N=loads_N)
-            pre = _preconditioned(loops, X_cl + 0.5 * P1)  # X_cl(1/2) = I
+            pre = _preconditioned(loops, X_cl + 0.5 * P1) if analysis_lmi else None  # X_cl(1/2) = I
             ok = False
-            if pre is not None:
+            if not analysis_lmi:
+                cert["analysis_lmi_status"] = "skipped"
+            elif pre is not None:
                 ok, status, res, _ = brl_rate_certificate(pre, lams, g_cert, rate, solver=SolverChoice(solver))
                 cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
             certified = bool(res_rec < 0 or ok)
         else:
             res_rec = brl_residual(loops, X_cl, g_cert)
             cert["recorded_X_residual"] = res_rec
-            pre = _preconditioned(loops, X_cl)
+            pre = _preconditioned(loops, X_cl) if analysis_lmi else None
             ok = False
-            if pre is not None:
+            if not analysis_lmi:
+                cert["analysis_lmi_status"] = "skipped"
+            elif pre is not None:
                 ok, status, res, _ = brl_certificate(pre, g_cert, solver=SolverChoice(solver))
                 cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
             certified = bool(res_rec < 0 or ok)

@@ -36,7 +36,8 @@ def _euler(p: ModelParams, K: float) -> float:
 
 @pytest.fixture(scope="module")
 def paper():
-    p = ModelParams()
+    # the paper's projection (eq. 10-18); the default design model is its FE-fitted version
+    p = ModelParams(design_model_fit=0)
     fe = build_plane_fe(p)
     return p, fe, build_modal_model(p, fe)
 
@@ -103,7 +104,7 @@ def test_plant_is_affine_in_the_load():
     # Only the modal stiffness block depends on F_x (design_modes^2 entries per channel).
     assert np.count_nonzero(P.A_g) == 2 * p.design_modes ** 2
     assert P.order == 2 * (p.rf_order + 2 * p.design_modes + p.sg_order + p.pade_order)
-    P2 = build_plant(ModelParams(design_modes=2))
+    P2 = build_plant(ModelParams(design_model_fit=0, design_modes=2))
     assert np.count_nonzero(P2.A_g) == 8 and P2.order == P.order + 4
 
 

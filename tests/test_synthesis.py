@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from pathlib import Path
 
 import control
 import numpy as np
@@ -17,7 +19,7 @@ import pytest
 from hil.cli import main as beamctl
 from rt_core.artifact import FORMAT_VERSION, ControllerArtifact
 from synthesis.discretize import tustin
-from synthesis.export import DEFAULT_ARTIFACT, build_artifact
+from synthesis.export import DEFAULT_ARTIFACT, QUADRATIC_ARTIFACT, build_artifact
 from synthesis.gainsched import (SynthesisError, SynthesisOptions, _closed_loop_lyapunov, bisect_gamma, design_coordinates,
                                  lyapunov_factors, synthesize)
 from synthesis.genplant import build_generalized_plant
@@ -25,7 +27,7 @@ from synthesis.lmi import (SolverChoice, brl_residual, closed_loop, reconstruct_
                            solve_rs)
 from synthesis.model.lti import freqresp
 from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams
-from synthesis.verify import hinf_norm, params_differing, verify_artifact
+from synthesis.verify import VALUES_BEFORE_KEY, hinf_norm, params_differing, verify_artifact
 from synthesis.weights import W_r, weight_eq46
 
 # The issue: the LMI gamma at a single vertex equals hinfsyn's within 1 %; the one-channel
@@ -35,6 +37,12 @@ GAMMA_REL_TOL = 0.01
 FINE_RTOL = 0.002
 # Tustin with exact arithmetic reproduces K_c(j c tan(w Ts/2)); only round-off remains.
 TUSTIN_REL_TOL = 1e-9
+# The paper's formulation (arbitrary load rate: one Lyapunov matrix, one affine controller) on the
+# paper's projection: what rt_core/data/controller_quadratic.npz is. The default synthesis is
+# bounded-rate (1e5 N/s, 7 loads) on the FE-fitted design model and takes ~2.5 min, so the tests
+# of the LMI machinery use this one (~25 s) and the bounded-rate path is tested on a coarse grid.
+QUADRATIC = SynthesisOptions(load_rate_N_per_s=None)
+PAPER_QUADRATIC_TOML = Path(__file__).resolve().parent.parent / "examples" / "paper_quadratic.toml"
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +54,18 @@ def design() -> DesignParams:
 def paper_design() -> DesignParams:
     """The paper's problem exactly: one-mode design model, vertices 337 and 5000 N, the weights of
     Table 1 without our roll-off weight. The LMI machinery tests compare against hinfsyn on it."""
-    return DesignParams(model=ModelParams(design_modes=1, F_x_max=5000.0),
+    return DesignParams(model=ModelParams(design_modes=1, design_model_fit=0, F_x_max=5000.0),
                         weights=WeightParams(W_y_fc_hz=400.0, W_r_p=0))
 
 
 @pytest.fixture(scope="module")
-def result(design):
-    return synthesize(design)
+def quadratic_design() -> DesignParams:
+    return DesignParams(model=ModelParams(design_model_fit=0))
+
+
+@pytest.fixture(scope="module")
+def result(quadratic_design):
+    return synthesize(quadratic_design, options=QUADRATIC)
 
 
 def _hinfsyn_gamma(v) -> float:
@@ -87,36 +100,50 @@ def test_roll_off_weight_rises_through_the_third_mode_band_and_can_be_switched_o
         WeightParams(W_r_a=0.1, W_r_b=1.0)
 
 
-def test_shipped_controller_damps_every_observable_truth_plant_mode_up_to_4000_N():
-    # The roll-off weight's purpose: with the emulator's 4-mode truth plant (third mode at 818-1019 Hz)
-    # the sampled closed loop is stable; 0.9966 is the antisymmetric second mode, which neither the
+@pytest.mark.parametrize("artifact, loads", [
+    (DEFAULT_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0, 4150.0]),  # measured: 1.0010 at 4300 N
+    (QUADRATIC_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]),        # measured: 1.0071 at 4150 N
+], ids=["default", "quadratic"])
+def test_shipped_controllers_damp_every_observable_truth_plant_mode_beyond_F_x_cr(artifact, loads):
+    # With the emulator's 4-mode truth plant (third mode at 818-1019 Hz) the sampled closed loop is
+    # stable beyond F_x,cr = 3831 N; 0.9966 is the antisymmetric second mode, which neither the
     # actuators nor the sensors see (the same radius as without a controller).
     from hil._linear import closed_loop_radius, loop_gain
     from hil.truth import build_truth_model
 
-    loads = [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]
-    m, art = build_truth_model(), ControllerArtifact.load(DEFAULT_ARTIFACT)
-    shipped = closed_loop_radius(m, art, loads)
-    assert max(r["radius"] for r in shipped) < 0.998, shipped
-    # up to 3800 N it does so by gain: the loop gain stays below 1 through the third mode's band
-    # (at 3900-4000 N it reaches 0.97-1.05 there, with a phase of about +40 deg: stable by phase)
-    f = np.arange(700.0, 1201.0, 5.0)
-    assert max(float(np.abs(loop_gain(m, art, F, f)[1]).max()) for F in loads if F <= 3800.0) < 1.0
+    m, art = build_truth_model(), ControllerArtifact.load(artifact)
+    radii = closed_loop_radius(m, art, loads)
+    assert max(r["radius"] for r in radii) < 0.998, radii
+    if artifact == QUADRATIC_ARTIFACT:
+        # the roll-off weight's purpose: up to 3800 N the quadratic design is stable by gain, the
+        # loop gain stays below 1 through the third mode's band (the bounded-rate default reaches
+        # 1.2-2.7 there from 2600 N on and is stable by phase, docs/synthesis.md)
+        f = np.arange(700.0, 1201.0, 5.0)
+        assert max(float(np.abs(loop_gain(m, art, F, f)[1]).max()) for F in loads if F <= 3800.0) < 1.0
 
 
-def test_verify_names_parameters_that_differ_from_the_artifacts():
+def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design):
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
     assert params_differing(shipped, DesignParams()) == []  # shipped = what the defaults synthesise
     older = DesignParams(model=ModelParams(F_x_max=5000.0), weights=WeightParams(W_r_p=0))
     assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
-    # a parameter newer than the artifact counts only when it is not at its default
-    assert params_differing(shipped, DesignParams(model=ModelParams(design_model_fit=1))) == ["design_model_fit"]
+    quadratic = ControllerArtifact.load(QUADRATIC_ARTIFACT)
+    assert params_differing(quadratic, quadratic_design) == []
+    assert params_differing(quadratic, DesignParams()) == ["design_model_fit"]
+    # an artifact older than a parameter key counts with the value the code had before the key
+    # (design_model_fit arrived as 0, the paper's projection), else with the key's default
+    params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
+    assert "design_model_fit" in VALUES_BEFORE_KEY
+    predating = ControllerArtifact(**{**{k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__
+                                         if k != "sha256"}, "meta": {**quadratic.meta, "params": params}})
+    assert params_differing(predating, quadratic_design) == []
+    assert params_differing(predating, DesignParams()) == ["design_model_fit"]
 
 
 def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
     # What the paper's arbitrary-rate (quadratic) guarantee costs on the default design problem:
-    # with S(F_x) affine and |dF_x/dt| <= 1e5 N/s (the step's ~58 000 N/s peak rate, with margin),
-    # gamma = 4 is feasible on a 7-point grid, while the quadratic problem is not (its bisection ends near 14.6).
+    # with S(F_x) affine and |dF_x/dt| <= 1e5 N/s (the step's 55 000 N/s peak rate, with margin),
+    # gamma = 4 is feasible on a 7-point grid, while the quadratic problem is not (its bisection ends near 14).
     from synthesis.lmi import solve_rs_rate_bounded
 
     opts = SynthesisOptions()
@@ -173,8 +200,8 @@ def test_single_vertex_lmi_gamma_equals_hinfsyn(paper_design):
         assert rs_residual([v], hi, best.R, best.S) < 0
 
 
-def test_polytopic_gamma_is_never_below_the_vertex_gammas(design, result):
-    gp = build_generalized_plant(design, 1)
+def test_polytopic_gamma_is_never_below_the_vertex_gammas(quadratic_design, result):
+    gp = build_generalized_plant(quadratic_design, 1)
     verts, _ = design_coordinates(gp, SynthesisOptions())
     vertex_gammas = [_hinfsyn_gamma(v) for v in verts]
     assert result.gamma_infeasible >= max(vertex_gammas) * (1 - GAMMA_REL_TOL) or \
@@ -192,8 +219,8 @@ def test_synthesis_result_invariants(result):
     assert np.isfinite(result.cond_I_minus_XY) and result.cond_I_minus_XY < 1e10
 
 
-def test_frozen_loops_on_the_unreduced_plant_are_stable_and_within_gamma(design, result):
-    gp = build_generalized_plant(design, 1)
+def test_frozen_loops_on_the_unreduced_plant_are_stable_and_within_gamma(quadratic_design, result):
+    gp = build_generalized_plant(quadratic_design, 1)
     aff = result.affine()
     for F in np.linspace(gp.F_x_min, gp.F_x_max, 9):
         K = [aff[f"{n}_e"] + F * aff[f"{n}_g"] for n in "ABCD"]
@@ -202,9 +229,9 @@ def test_frozen_loops_on_the_unreduced_plant_are_stable_and_within_gamma(design,
         assert hinf_norm(A, B, C, D) <= result.gamma
 
 
-def test_hinf_norm_agrees_with_a_frequency_sweep(design, result):
+def test_hinf_norm_agrees_with_a_frequency_sweep(quadratic_design, result):
     # the norm routine against a dense sweep: the sweep can only be lower (it samples)
-    gp = build_generalized_plant(design, 1)
+    gp = build_generalized_plant(quadratic_design, 1)
     aff = result.affine()
     F = 3000.0
     K = [aff[f"{n}_e"] + F * aff[f"{n}_g"] for n in "ABCD"]
@@ -256,8 +283,8 @@ def test_tustin_reproduces_the_continuous_response_at_the_warped_frequency():
             np.testing.assert_allclose(Hd, Hc, rtol=TUSTIN_REL_TOL, atol=1e-12)
 
 
-def test_artifact_round_trip_and_metadata(tmp_path, design, result):
-    art, disc = build_artifact(result, design)
+def test_artifact_round_trip_and_metadata(tmp_path, quadratic_design, result):
+    art, disc = build_artifact(result, quadratic_design)
     path = art.save(tmp_path / "k.npz")
     back = ControllerArtifact.load(path)
     assert back == art or all(np.array_equal(getattr(back, k), getattr(art, k)) for k in ("A_e", "Ad_g", "Lw_e"))
@@ -273,44 +300,78 @@ def test_artifact_round_trip_and_metadata(tmp_path, design, result):
         np.testing.assert_allclose(Dd, ref[3], rtol=1e-9, atol=1e-12)
 
 
-def test_shipped_artifact_is_reproduced_by_synthesize(result):
-    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+def test_shipped_quadratic_artifact_is_reproduced_by_synthesize(result):
+    shipped = ControllerArtifact.load(QUADRATIC_ARTIFACT)
     # same parameters, same algorithm: same gamma (bisection decisions are deterministic up to solver threads)
     assert shipped.gamma == pytest.approx(result.gamma, rel=1e-3)
-    assert shipped.n_states == 2 * result.order
+    assert shipped.n_states == 2 * result.order and shipped.n_segments == 1
 
 
-def test_verify_rejects_a_destabilising_controller(tmp_path, design, result):
-    art, _ = build_artifact(result, design)
+def test_shipped_default_artifact_records_the_default_synthesis():
+    # what `beamctl synthesize` on the defaults writes: bounded rate 1e5 N/s, 7 loads = 6 segments,
+    # the FE-fitted design model; its full reproduction takes ~2.5 min (the test below, not in CI)
+    from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S
+
+    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    assert shipped.meta["synthesis"]["options"]["load_rate_N_per_s"] == DEFAULT_LOAD_RATE_N_PER_S == \
+        SynthesisOptions().load_rate_N_per_s
+    assert shipped.n_segments == SynthesisOptions().rate_grid - 1
+    assert shipped.knots == pytest.approx(np.linspace(shipped.F_x_min, shipped.F_x_max, shipped.n_segments + 1))
+    assert shipped.meta["params"]["design_model_fit"] == 1 == ModelParams().design_model_fit
+
+
+@pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
+                    reason="the default synthesis takes ~2.5 min; set BEAMCTL_FULL_TESTS=1")
+def test_shipped_default_artifact_is_reproduced_by_synthesize(design):
+    res = synthesize(design)
+    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    assert shipped.gamma == pytest.approx(res.gamma, rel=1e-3)
+    assert shipped.n_states == 2 * res.order and res.schedule_knots == pytest.approx(shipped.knots)
+
+
+def test_verify_rejects_a_destabilising_controller(tmp_path, quadratic_design, result):
+    art, _ = build_artifact(result, quadratic_design)
     flipped = ControllerArtifact(**{**{k: getattr(art, k) for k in art.__dataclass_fields__ if k != "sha256"},
                                     "D_e": -art.D_e, "D_g": -art.D_g, "C_e": -art.C_e, "C_g": -art.C_g,
                                     "Dd_e": -art.Dd_e, "Dd_g": -art.Dd_g, "Cd_e": -art.Cd_e, "Cd_g": -art.Cd_g})
-    rep = verify_artifact(flipped, design, n_loads=5)
+    rep = verify_artifact(flipped, quadratic_design, n_loads=5)
     assert not rep["passed"]
     assert not rep["stable_continuous"]
 
 
-def test_cli_synthesize_and_verify_the_shipped_artifact(tmp_path, capsys):
+def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys):
     out = tmp_path / "k.npz"
-    assert beamctl(["synthesize", "--out", str(out), "--json"]) == 0
+    assert beamctl(["synthesize", "--params", str(PAPER_QUADRATIC_TOML), "--load-rate", "arbitrary",
+                    "--out", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    for key in ("gamma", "solver", "status", "seconds", "order", "artifact"):
+    for key in ("gamma", "solver", "status", "seconds", "order", "artifact", "load_rate_N_per_s", "segments"):
         assert key in summary
     assert summary["order"] == 2 * summary["order_per_channel"] and math.isfinite(summary["gamma"])
+    assert summary["load_rate_N_per_s"] is None and summary["segments"] == 1
     assert ControllerArtifact.load(out).gamma == pytest.approx(summary["gamma"])
-    # the shipped controller passes every check (exit status 0 means passed)
-    assert beamctl(["verify", str(DEFAULT_ARTIFACT), "--loads", "50", "--json", "--plot", str(tmp_path)]) == 0
+    assert ControllerArtifact.load(out).gamma == pytest.approx(ControllerArtifact.load(QUADRATIC_ARTIFACT).gamma,
+                                                               rel=1e-3)
+    keys = ("gamma", "max_frozen_hinf", "stable_continuous", "stable_discrete", "lti_vertex_gamma",
+            "conservatism", "certified", "quadratic_certificate", "discretization_mismatch", "controller_poles_max_hz")
+    # both shipped controllers pass every check (exit status 0 means passed); the default one with
+    # --quick: its recorded bounded-rate certificate re-checked, without the ~2 min analysis LMI
+    assert beamctl(["verify", str(DEFAULT_ARTIFACT), "--quick", "--loads", "50", "--json",
+                    "--plot", str(tmp_path)]) == 0
     rep = json.loads(capsys.readouterr().out)
-    for key in ("gamma", "max_frozen_hinf", "stable_continuous", "stable_discrete", "lti_vertex_gamma",
-                "conservatism", "quadratic_certificate", "discretization_mismatch", "controller_poles_max_hz"):
-        assert key in rep
-    assert rep["passed"]
+    assert all(key in rep for key in keys) and rep["passed"] and rep["params_differing_from_artifact"] == []
     assert rep["max_frozen_hinf"] <= rep["gamma"] * (1 + 1e-3)
-    assert rep["stable_continuous"] and rep["stable_discrete"] and rep["quadratic_certificate"]
+    assert rep["stable_continuous"] and rep["stable_discrete"] and rep["certified"]
+    assert rep["certificate"]["kind"] == "rate-bounded (gridded)" and rep["quadratic_certificate"] is None
+    assert rep["certificate"]["recorded_X_residual"] < 0 and rep["certificate"]["analysis_lmi_status"] == "skipped"
     assert len(rep["frozen_hinf"]) == 50
-    assert rep["conservatism"] >= 1.0          # the quadratic design cannot beat the LTI bounds
+    assert rep["conservatism"] >= 1.0          # no scheduled design can beat the LTI bounds
     assert rep["anti_windup_spectral_radius_max"] < 1.0
     assert (tmp_path / "fig7_disturbance_response.png").read_bytes()[:4] == b"\x89PNG"
+    assert beamctl(["verify", str(QUADRATIC_ARTIFACT), "--params", str(PAPER_QUADRATIC_TOML), "--loads", "20",
+                    "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["passed"] and rep["quadratic_certificate"] and rep["certificate"]["analysis_lmi_certified"]
+    assert rep["params_differing_from_artifact"] == []
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -318,7 +379,7 @@ def test_cli_synthesize_and_verify_the_shipped_artifact(tmp_path, capsys):
     (["verify", "__CORRUPT__"], "cannot use artifact"),
     (["verify", str(DEFAULT_ARTIFACT), "--loads", "1"], "--loads must be >= 2"),
     (["synthesize", "--out", "__DIR__"], "is a directory"),
-    (["synthesize", "--rate-grid", "5"], "--rate-grid needs --load-rate"),
+    (["synthesize", "--load-rate", "arbitrary", "--rate-grid", "5"], "--rate-grid needs a bounded --load-rate"),
 ])
 def test_cli_bad_input(tmp_path, capsys, argv, fragment):
     corrupt = tmp_path / "bad.npz"
@@ -329,8 +390,8 @@ def test_cli_bad_input(tmp_path, capsys, argv, fragment):
 
 
 @pytest.mark.parametrize("argv, fragment", [
-    (["synthesize", "--load-rate", "-5"], "expected a finite number > 0, got '-5'"),
-    (["synthesize", "--load-rate", "fast"], "expected a number > 0, got 'fast'"),
+    (["synthesize", "--load-rate", "-5"], "expected a finite number > 0 (N/s) or 'arbitrary', got '-5'"),
+    (["synthesize", "--load-rate", "fast"], "expected a number > 0 (N/s) or 'arbitrary', got 'fast'"),
 ])
 def test_cli_rejects_a_bad_load_rate(capsys, argv, fragment):
     with pytest.raises(SystemExit) as exc:

@@ -16,6 +16,7 @@ The two planes are identical and decoupled, so everything is computed for one pl
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,7 +107,12 @@ class ModalModel:
 
 
 def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
-    """Project the FE model on its first mode at F_x,m with static correction (eq. 10-18)."""
+    """Project the FE model on its first mode at F_x,m with static correction (eq. 10-18).
+
+    With ``p.design_model_fit == 1`` (the default) the projection's stiffness, load coefficient,
+    input gains and feedthroughs are then fitted to the FE response (:func:`fit_to_fe_response`).
+    """
+    fe_given = fe
     fe = build_plane_fe(p) if fe is None else fe
     try:
         _, phi = fe_mode(fe, p.F_x_m)
@@ -126,9 +132,17 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
     if p.design_model_fit == 1:
         if p.design_modes != 1:
             raise ParameterError("parameter 'design_model_fit': 1 (fitted to the FE response) needs design_modes = 1, "
-                                 f"got design_modes = {p.design_modes}")
-        mm = fit_to_fe_response(mm, fe)[0]
+                                 f"got design_modes = {p.design_modes}; set design_model_fit = 0 (the paper's projection) "
+                                 "to use design_modes = 2")
+        mm = _fitted(p) if fe_given is None else fit_to_fe_response(mm, fe)[0]
     return mm
+
+
+@functools.lru_cache(maxsize=16)
+def _fitted(p: ModelParams) -> ModalModel:
+    # the fit takes ~1 s (least squares over 7 loads x 10 frequencies of the FE response) and a
+    # ModelParams determines its FE model, so one fit per parameter set is enough
+    return fit_to_fe_response(build_modal_model(p.replace(design_model_fit=0)), build_plane_fe(p))[0]
 
 
 #: Loads (N) and frequencies (Hz) on which :func:`fit_to_fe_response` matches the FE response.

@@ -78,8 +78,11 @@ def _wait_rows(path: Path, rows: int, proc: subprocess.Popen) -> int:
 
 def test_sigint_to_the_run_keeps_the_recording(tmp_path):
     out = tmp_path / "run"
+    # SIGINT at its default in the child: a shell's background job (pytest started with `&`) runs with
+    # SIGINT ignored, the child would inherit that and Python would then not turn it into KeyboardInterrupt
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "ramp", "--mode", "passive", "--out", str(out),
-                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         seen = _wait_rows(out / "ramp_passive.h5", ROWS_BEFORE_INTERRUPT, proc)
         proc.send_signal(signal.SIGINT)

@@ -9,10 +9,15 @@ verification passed. A case that fails reports its error instead of stopping the
 Usage::
 
     python -m benchmarks.synthesis_bench [--quick] [--json PATH] [--cases 1:clarabel,2:clarabel,1:scs,2:scs]
+        [--params FILE.toml] [--load-rate N_PER_S|arbitrary]
 
 ``--quick`` loosens the bisection tolerance to 5 % (fewer solves) and verifies on 20 loads.
-The issue's target: the paper's problem (one channel, Clarabel) synthesised and verified
-in under 30 s on this machine.
+The default is the paper's route, ``--load-rate arbitrary`` (one Lyapunov matrix, one affine
+controller), on the parameters of ``--params`` (default: the shipped defaults; the paper's
+problem exactly is ``--params examples/paper_quadratic.toml``). ``--load-rate 1e5`` times the
+route of the shipped default controller (~3 min synthesis and ~3 min verify per case with one
+channel). The issue's target: the paper's problem (one channel, Clarabel) synthesised and
+verified in under 30 s on this machine.
 """
 
 from __future__ import annotations
@@ -24,21 +29,29 @@ import time
 from pathlib import Path
 from typing import Any
 
+from synthesis.commands import parse_load_rate
+from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams
+
 __all__ = ["run_case", "main"]
 
 DEFAULT_CASES = "1:clarabel,2:clarabel,1:scs,2:scs"
 
 
-def run_case(n_channels: int, solver: str, quick: bool) -> dict[str, Any]:
-    """Synthesise and verify one case; never raises (errors are reported in the dict)."""
+def run_case(n_channels: int, solver: str, quick: bool, load_rate_N_per_s: float | None = None,
+             design: "DesignParams | None" = None) -> dict[str, Any]:
+    """Synthesise and verify one case; never raises (errors are reported in the dict).
+
+    ``load_rate_N_per_s``: the synthesis' bound on |dF_x/dt|; None (default) is the paper's
+    arbitrary-rate synthesis. ``design``: the parameters (default: the shipped defaults).
+    """
     from synthesis.export import build_artifact
     from synthesis.gainsched import SynthesisOptions, synthesize
     from synthesis.params import DesignParams
     from synthesis.verify import verify_artifact
 
-    design = DesignParams()
-    opts = SynthesisOptions(solver=solver, gamma_rtol=0.05 if quick else 0.01)
-    out: dict[str, Any] = {"n_channels": n_channels, "solver": solver}
+    design = DesignParams() if design is None else design
+    opts = SynthesisOptions(solver=solver, gamma_rtol=0.05 if quick else 0.01, load_rate_N_per_s=load_rate_N_per_s)
+    out: dict[str, Any] = {"n_channels": n_channels, "solver": solver, "load_rate_N_per_s": load_rate_N_per_s}
     t0 = time.perf_counter()
     try:
         res = synthesize(design, n_channels=n_channels, options=opts)
@@ -66,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="5 %% bisection tolerance, 20 verification loads")
     p.add_argument("--json", metavar="PATH", default="bench_synthesis.json", help="output JSON")
     p.add_argument("--cases", default=DEFAULT_CASES, help=f"comma list of channels:solver (default {DEFAULT_CASES})")
+    p.add_argument("--load-rate", type=parse_load_rate, default=None, metavar="N_PER_S|arbitrary",
+                   help=f"bound on |dF_x/dt| of the synthesis (default 'arbitrary': the paper's formulation; "
+                        f"{DEFAULT_LOAD_RATE_N_PER_S:g} is the shipped default controller's route, ~12x slower)")
+    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults)")
     args = p.parse_args(argv)
     cases = []
     for item in args.cases.split(","):
@@ -81,13 +98,21 @@ def main(argv: list[str] | None = None) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from synthesis.params import ParameterError, load_params
+
+    try:
+        design = load_params(args.params)
+    except (ParameterError, OSError) as exc:
+        print(f"--params: {exc}", file=sys.stderr)
+        return 2
     con = Console(stderr=True)
     results = []
     for ch, solver in cases:
         con.print(f"[bold]case {ch} channel(s), {solver}[/] ...")
-        results.append(run_case(ch, solver, args.quick))
+        results.append(run_case(ch, solver, args.quick, args.load_rate, design))
         con.print(results[-1])
-    Path(args.json).write_text(json.dumps({"quick": args.quick, "cases": results}, indent=2, default=float))
+    Path(args.json).write_text(json.dumps({"quick": args.quick, "load_rate_N_per_s": args.load_rate,
+                                           "params": args.params, "cases": results}, indent=2, default=float))
     t = Table(title="synthesis benchmark")
     for col in ("case", "gamma", "bisection", "synth s", "verify s", "total s", "verified"):
         t.add_column(col)

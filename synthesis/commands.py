@@ -117,7 +117,7 @@ def _add_synthesize(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel", help="conic solver (default clarabel)")
     p.add_argument("--channels", type=int, choices=[1, 2], default=1,
                    help="1: synthesise one channel and assemble y/z (default); 2: the full 2x2 problem")
-    p.add_argument("--load-rate", type=_load_rate, metavar="N_PER_S|arbitrary", default=DEFAULT_LOAD_RATE_N_PER_S,
+    p.add_argument("--load-rate", type=parse_load_rate, metavar="N_PER_S|arbitrary", default=DEFAULT_LOAD_RATE_N_PER_S,
                    help="bound on |dF_x/dt| in N/s: a load-dependent Lyapunov matrix, the controller scheduled "
                         f"piecewise-affinely on --rate-grid loads (default {DEFAULT_LOAD_RATE_N_PER_S:g} N/s, "
                         "the paper's step peaks at 5.5e4 N/s); 'arbitrary': one Lyapunov matrix for arbitrarily "
@@ -128,7 +128,7 @@ def _add_synthesize(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_synthesize)
 
 
-def _load_rate(text: str) -> float | None:
+def parse_load_rate(text: str) -> float | None:
     """``--load-rate``: a finite number > 0 (N/s), or ``arbitrary`` (None: the quadratic synthesis)."""
     if text.strip().lower() == "arbitrary":
         return None

@@ -12,11 +12,11 @@ Usage::
         [--params FILE.toml] [--load-rate N_PER_S|arbitrary]
 
 ``--quick`` loosens the bisection tolerance to 5 % (fewer solves) and verifies on 20 loads.
-The default is the paper's route, ``--load-rate arbitrary`` (one Lyapunov matrix, one affine
-controller), on the parameters of ``--params`` (default: the shipped defaults; the paper's
-problem exactly is ``--params examples/paper_quadratic.toml``). ``--load-rate 1e5`` times the
-route of the shipped default controller (~3 min synthesis and ~3 min verify per case with one
-channel). The issue's target: the paper's problem (one channel, Clarabel) synthesised and
+The default is the paper's problem: ``--load-rate arbitrary`` (one Lyapunov matrix, one affine
+controller) on the paper's projection (``design_model_fit = 0``), what
+``rt_core/data/controller_quadratic.npz`` is. ``--load-rate 1e5`` without ``--params`` times the
+route of the shipped default controller on the shipped defaults (~3 min synthesis and ~3 min
+verify per case with one channel); ``--params FILE`` sets the parameters for either. The issue's target: the paper's problem (one channel, Clarabel) synthesised and
 verified in under 30 s on this machine.
 """
 
@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from synthesis.commands import parse_load_rate
-from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams
+from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams, ModelParams
 
 __all__ = ["run_case", "main"]
 
@@ -82,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--load-rate", type=parse_load_rate, default=None, metavar="N_PER_S|arbitrary",
                    help=f"bound on |dF_x/dt| of the synthesis (default 'arbitrary': the paper's formulation; "
                         f"{DEFAULT_LOAD_RATE_N_PER_S:g} is the shipped default controller's route, ~12x slower)")
-    p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults)")
+    p.add_argument("--params", metavar="FILE.toml",
+                   help="parameter file (default: the paper's projection for --load-rate arbitrary, else the shipped "
+                        "defaults)")
     args = p.parse_args(argv)
     cases = []
     for item in args.cases.split(","):
@@ -105,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, OSError) as exc:
         print(f"--params: {exc}", file=sys.stderr)
         return 2
+    if args.params is None and args.load_rate is None:  # the paper's problem: its projection, not our fit
+        design = DesignParams(model=ModelParams(design_model_fit=0))
     con = Console(stderr=True)
     results = []
     for ch, solver in cases:

@@ -109,9 +109,12 @@ def _progress():
 
 
 def _add_synthesize(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("synthesize", help="polytopic gain-scheduled H-inf synthesis; writes the controller artifact",
-                       description="Synthesise the gain-scheduled H-infinity controller of the paper (section 4) "
-                                   "as LMIs in cvxpy, discretise it for f_s, and write one .npz artifact.")
+    p = sub.add_parser("synthesize", help="gain-scheduled H-inf synthesis (bounded load rate by default); writes the "
+                                          "controller artifact",
+                       description="Synthesise the gain-scheduled H-infinity controller (the paper's section 4) as "
+                                   "LMIs in cvxpy, discretise it for f_s, and write one .npz artifact. Default: "
+                                   f"|dF_x/dt| <= {DEFAULT_LOAD_RATE_N_PER_S:g} N/s, piecewise affine in F_x (~3 min); "
+                                   "--load-rate arbitrary: the paper's polytopic design, one affine controller (~25 s).")
     p.add_argument("--params", metavar="FILE.toml", help="parameter file with a [weights] table (default: the shipped defaults)")
     p.add_argument("--out", metavar="PATH", default="controller.npz", help="artifact path (default controller.npz)")
     p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel", help="conic solver (default clarabel)")
@@ -192,15 +195,16 @@ def _cli_error(msg: str) -> Exception:
 def _add_verify(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("verify", help="check an artifact against the unreduced plant without trusting the LMIs",
                        description="Independent checks of a controller artifact: frozen H-inf norms on a load grid, "
-                                   "continuous and discrete stability, LTI vertex bounds, the quadratic certificate "
-                                   "of eq. 51, discretisation mismatch, controller poles. Exit 1 if a check fails.")
+                                   "continuous and discrete stability, LTI vertex bounds, the certificate of the "
+                                   "artifact's kind (quadratic, eq. 51, or gridded rate-bounded), discretisation "
+                                   "mismatch, controller poles. Exit 1 if a check fails.")
     p.add_argument("artifact", help="controller artifact (.npz)")
     p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults, docs/model.md)")
     p.add_argument("--loads", type=int, default=60, metavar="N", help="number of loads on the grid (default 60, >= 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write Fig. 7 (fig7_disturbance_response.png) into DIR")
     p.add_argument("--quick", action="store_true",
-                   help="skip the fresh analysis LMI of the certificate (~2 of the ~3 min for a bounded-rate "
+                   help="skip the fresh analysis LMI of the certificate (173 of 184 s on the shipped bounded-rate "
                         "artifact); the recorded Lyapunov matrix is still re-checked by eigenvalues")
     p.set_defaults(func=_cmd_verify)
 
@@ -254,7 +258,9 @@ def _print_verify_table(r: dict) -> None:
               ok(r["stable_discrete"]))
     kind = r["certificate"].get("kind", "quadratic")
     label = "quadratic certificate (eq. 51)" if kind == "quadratic" else f"{kind} certificate (eq. 51 + dX/dt)"
-    t.add_row(label, f"at {r['certificate']['gamma']:.4g}", ok(r["certified"]))
+    skipped = r["certificate"].get("analysis_lmi_status") == "skipped"
+    t.add_row(label + (" (recorded X only, --quick)" if skipped else ""), f"at {r['certificate']['gamma']:.4g}",
+              ok(r["certified"]))
     t.add_row("LTI vertex gammas (hinfsyn)", ", ".join(f"{g:.4g}" for g in r["lti_vertex_gamma"]), "")
     t.add_row("conservatism gamma / max LTI", f"{r['conservatism']:.3g}", "")
     t.add_row(f"discretisation mismatch < {r['discretization_f_max_hz']:.0f} Hz", f"{r['discretization_mismatch']:.3g}", "")

@@ -28,7 +28,8 @@ from synthesis.params import DesignParams
 
 __all__ = ["two_channel", "build_artifact", "DEFAULT_ARTIFACT", "QUADRATIC_ARTIFACT", "vertex_matrices"]
 
-#: The shipped controller for the paper's parameters (``beamctl synthesize`` reproduces it).
+#: The shipped default controller (``beamctl synthesize`` on the defaults reproduces it: bounded load
+#: rate, FE-fitted design model, piecewise affine in F_x; docs/synthesis.md).
 DEFAULT_ARTIFACT = Path(__file__).resolve().parent.parent / "rt_core" / "data" / "controller_default.npz"
 #: The paper's formulation, shipped beside the default: arbitrary load rate, one affine controller,
 #: on the paper's projection (``beamctl synthesize --params examples/paper_quadratic.toml --load-rate arbitrary``).

@@ -1,6 +1,14 @@
-"""Polytopic gain-scheduled H-infinity synthesis of the paper's controller (section 4.3).
+"""Gain-scheduled H-infinity synthesis of the paper's controller (section 4.3).
 
-The numerical route, in order (each step's reason in its comment):
+Two formulations share the route below. ``SynthesisOptions.load_rate_N_per_s = None`` is the
+paper's: quadratic performance for arbitrarily fast F_x(t), one Lyapunov matrix, vertex
+controllers interpolated affinely. A number (the default, 1e5 N/s) bounds |dF_x/dt|: the
+Lyapunov matrix S is affine in the load, the LMIs hold on ``rate_grid`` loads, bisection and
+back-off (``rate_backoff``) run on that problem, and step 6 gives one controller per grid load,
+scheduled piecewise affinely between them (:func:`_synthesize_rate_bounded`, docs/synthesis.md).
+
+The numerical route, in order (each step's reason in its comment; steps 4-6 as written are the
+arbitrary-rate ones):
 
 1. Weighted generalised plant at the two vertices F_x,min and F_x,max (``synthesis.genplant``).
 2. Frequency scaling s = omega_0 s~ (default omega_0 = 2 pi 400 rad/s, the weights' corner):
@@ -306,7 +314,8 @@ def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverC
 
 def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisOptions = SynthesisOptions(),
                progress: Callable[[str, float], None] | None = None) -> SynthesisResult:
-    """Gain-scheduled H-inf synthesis at the two load vertices (paper section 4.3).
+    """Gain-scheduled H-inf synthesis (paper section 4.3): at the two load vertices for an arbitrary
+    load rate, on ``options.rate_grid`` loads for a bounded one (the default, see the module docstring).
 
     Parameters
     ----------

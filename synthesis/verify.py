@@ -45,7 +45,8 @@ from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
 from synthesis.params import DesignParams
 
-__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas", "params_differing"]
+__all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas", "params_differing",
+           "VALUES_BEFORE_KEY"]
 
 #: Relative accuracy asked of the H-inf norm computation.
 HINF_RTOL = 1e-6
@@ -157,7 +158,7 @@ def _preconditioned(loops: list[tuple], P: NDArray) -> list[tuple] | None:
 
 #: What an artifact that predates a parameter key was synthesised with: the behaviour of the code
 #: before the key was added (design_model_fit arrived with the default 0, the paper's projection,
-#: and became 1 later).
+#: and became 1 later). Model keys only; ``weights.*`` keys have kept their defaults so far.
 VALUES_BEFORE_KEY: dict[str, float | int] = {"design_model_fit": 0}
 
 
@@ -172,7 +173,7 @@ def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]
         return {**d.model.to_dict(), **{f"weights.{k}": v for k, v in d.weights.to_dict().items()}}
 
     params = art.meta.get("params", {})
-    recorded = {**({k: v for k, v in VALUES_BEFORE_KEY.items() if k not in params} if params else {}),
+    recorded = {**{k: v for k, v in VALUES_BEFORE_KEY.items() if k not in params},
                 **params, **{f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}}
     now, default = flat(design), flat(DesignParams())
     return sorted(k for k in set(recorded) | set(now) if recorded.get(k) != now.get(k)
@@ -185,8 +186,8 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
                     progress: Callable[[str, float], None] | None = None) -> dict[str, Any]:
     """Run every check of the module docstring; returns a JSON-ready dict with ``passed``.
 
-    ``analysis_lmi=False`` skips the fresh analysis LMI of the certificate (for a rate-bounded
-    artifact on the default 7-load grid it takes ~2 min of the ~3 min); the recorded Lyapunov
+    ``analysis_lmi=False`` skips the fresh analysis LMI of the certificate (for the shipped
+    rate-bounded artifact, 7 loads, 173 of the 184 s); the recorded Lyapunov
     matrix is still re-checked by eigenvalues, and ``certified`` then rests on that alone.
     """
     if n_loads < 2:

@@ -299,6 +299,23 @@ def test_design_model_fitted_to_the_fe_response_is_closer_to_it_than_the_project
     assert len(FIT_FREQUENCIES_HZ) >= 5
 
 
+@pytest.mark.parametrize("changes", [dict(l_b=600.0, F_x_m=1000.0), dict(r_b=5.0)], ids=["longer", "thicker"])
+def test_fit_loads_follow_the_critical_load_of_another_geometry(changes):
+    from synthesis.model.analysis import fe_critical_load
+    from synthesis.model.modal import FIT_LOADS_N, fit_loads_N, fit_to_fe_response
+
+    p = ModelParams(design_model_fit=0, **changes)
+    fe = build_plane_fe(p)
+    modal = build_modal_model(p, fe)
+    F_cr = fe_critical_load(fe)
+    fitted, info = fit_to_fe_response(modal, fe)
+    # the top fit load stays at the paper beam's 0.966 F_x,cr, not on a buckled beam or far below buckling
+    assert max(info["loads_N"]) == pytest.approx(0.9658 * F_cr, rel=1e-3)
+    assert info["rms_log_error"] < info["rms_log_error_projection"]
+    assert fitted.critical_load == pytest.approx(F_cr, rel=0.03)
+    assert list(fit_loads_N(build_plane_fe(ModelParams()))) == list(FIT_LOADS_N)  # the paper beam: unchanged
+
+
 def test_fitted_design_model_needs_one_design_mode():
     with pytest.raises(ParameterError, match="design_model_fit"):
         build_modal_model(ModelParams(design_model_fit=1, design_modes=2))

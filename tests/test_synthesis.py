@@ -27,7 +27,7 @@ from synthesis.lmi import (SolverChoice, brl_residual, closed_loop, reconstruct_
                            solve_rs)
 from synthesis.model.lti import freqresp
 from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams
-from synthesis.verify import VALUES_BEFORE_KEY, hinf_norm, params_differing, verify_artifact
+from synthesis.verify import hinf_norm, params_differing, verify_artifact
 from synthesis.weights import W_r, weight_eq46
 
 # The issue: the LMI gamma at a single vertex equals hinfsyn's within 1 %; the one-channel
@@ -39,7 +39,7 @@ FINE_RTOL = 0.002
 TUSTIN_REL_TOL = 1e-9
 # The paper's formulation (arbitrary load rate: one Lyapunov matrix, one affine controller) on the
 # paper's projection: what rt_core/data/controller_quadratic.npz is. The default synthesis is
-# bounded-rate (1e5 N/s, 7 loads) on the FE-fitted design model and takes ~2.5 min, so the tests
+# bounded-rate (1e5 N/s, 7 loads) on the FE-fitted design model and takes ~3 min, so the tests
 # of the LMI machinery use this one (~25 s) and the bounded-rate path is tested on a coarse grid.
 QUADRATIC = SynthesisOptions(load_rate_N_per_s=None)
 PAPER_QUADRATIC_TOML = Path(__file__).resolve().parent.parent / "examples" / "paper_quadratic.toml"
@@ -133,11 +133,14 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     # an artifact older than a parameter key counts with the value the code had before the key
     # (design_model_fit arrived as 0, the paper's projection), else with the key's default
     params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
-    assert "design_model_fit" in VALUES_BEFORE_KEY
-    predating = ControllerArtifact(**{**{k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__
-                                         if k != "sha256"}, "meta": {**quadratic.meta, "params": params}})
+    fields = {k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__ if k != "sha256"}
+    predating = ControllerArtifact(**{**fields, "meta": {**quadratic.meta, "params": params}})
     assert params_differing(predating, quadratic_design) == []
     assert params_differing(predating, DesignParams()) == ["design_model_fit"]
+    # an artifact that records no parameters at all predates design_model_fit too
+    bare = ControllerArtifact(**{**fields, "meta": {k: v for k, v in quadratic.meta.items() if k != "params"}})
+    assert params_differing(bare, DesignParams()) == ["design_model_fit"]
+    assert params_differing(bare, quadratic_design) == []
 
 
 def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
@@ -309,7 +312,7 @@ def test_shipped_quadratic_artifact_is_reproduced_by_synthesize(result):
 
 def test_shipped_default_artifact_records_the_default_synthesis():
     # what `beamctl synthesize` on the defaults writes: bounded rate 1e5 N/s, 7 loads = 6 segments,
-    # the FE-fitted design model; its full reproduction takes ~2.5 min (the test below, not in CI)
+    # the FE-fitted design model; its full reproduction takes ~3 min (the test below, not in CI)
     from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S
 
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
@@ -321,7 +324,7 @@ def test_shipped_default_artifact_records_the_default_synthesis():
 
 
 @pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
-                    reason="the default synthesis takes ~2.5 min; set BEAMCTL_FULL_TESTS=1")
+                    reason="the default synthesis takes ~3 min; set BEAMCTL_FULL_TESTS=1")
 def test_shipped_default_artifact_is_reproduced_by_synthesize(design):
     res = synthesize(design)
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
@@ -410,10 +413,10 @@ def rate_result(design):
     return synthesize(design, options=RATE_TEST)
 
 
-def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_on_its_grid(design, result,
-                                                                                            rate_result):
+def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_on_its_grid(design, rate_result):
     rb = rate_result
-    assert rb.gamma_bisection < result.gamma_bisection / 2     # measured: ~2.3 against 14.6
+    # on the same design the arbitrary-rate problem is infeasible at 4 (the test above)
+    assert rb.gamma_bisection < 4.0
     assert rb.schedule_knots == pytest.approx([337.0, 2318.5, 4300.0])
     assert len(rb.controllers) == 3 and all(k.residual < 0 for k in rb.controllers)  # gridded BRL at every knot
     with pytest.raises(ValueError, match="piecewise affine"):
@@ -460,7 +463,8 @@ def test_options_are_validated():
         SynthesisOptions(rate_backoff=(0.9,))
 
 
-def test_infeasible_budget_raises(design):
+@pytest.mark.parametrize("load_rate", [None, 1e5], ids=["arbitrary-rate", "bounded-rate"])
+def test_infeasible_budget_raises(design, load_rate):
     # with a single solve allowed and a start far below the optimum, no feasible gamma is found
     with pytest.raises(SynthesisError, match="no feasible gamma"):
-        synthesize(design, options=SynthesisOptions(max_bisections=1, gamma_start=1e-3))
+        synthesize(design, options=SynthesisOptions(max_bisections=1, gamma_start=1e-3, load_rate_N_per_s=load_rate))

@@ -16,7 +16,7 @@ The two planes are identical and decoupled, so everything is computed for one pl
 
 from __future__ import annotations
 
-import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,7 +112,6 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
     With ``p.design_model_fit == 1`` (the default) the projection's stiffness, load coefficient,
     input gains and feedthroughs are then fitted to the FE response (:func:`fit_to_fe_response`).
     """
-    fe_given = fe
     fe = build_plane_fe(p) if fe is None else fe
     try:
         _, phi = fe_mode(fe, p.F_x_m)
@@ -134,20 +133,30 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
             raise ParameterError("parameter 'design_model_fit': 1 (fitted to the FE response) needs design_modes = 1, "
                                  f"got design_modes = {p.design_modes}; set design_model_fit = 0 (the paper's projection) "
                                  "to use design_modes = 2")
-        mm = _fitted(p) if fe_given is None else fit_to_fe_response(mm, fe)[0]
+        mm = fit_to_fe_response(mm, fe)[0]
     return mm
-
-
-@functools.lru_cache(maxsize=16)
-def _fitted(p: ModelParams) -> ModalModel:
-    # the fit takes ~1 s (least squares over 7 loads x 10 frequencies of the FE response) and a
-    # ModelParams determines its FE model, so one fit per parameter set is enough
-    return fit_to_fe_response(build_modal_model(p.replace(design_model_fit=0)), build_plane_fe(p))[0]
 
 
 #: Loads (N) and frequencies (Hz) on which :func:`fit_to_fe_response` matches the FE response.
 FIT_LOADS_N = (337.0, 1000.0, 2000.0, 2600.0, 3000.0, 3400.0, 3700.0)
 FIT_FREQUENCIES_HZ = (0.0, 20.0, 50.0, 80.0, 100.0, 120.0, 150.0, 200.0, 250.0, 300.0)
+#: N, the full FE model's critical load with the paper's parameters (``beamctl model --json``), for which
+#: ``FIT_LOADS_N`` were chosen (their top, 3700 N, is 0.966 F_x,cr).
+FIT_REFERENCE_F_X_CR_N = 3831.1721268195333
+
+
+def fit_loads_N(fe: PlaneFE) -> NDArray[np.float64]:
+    """The loads of :func:`fit_to_fe_response` for this FE model: ``FIT_LOADS_N`` scaled by its F_x,cr.
+
+    Another geometry buckles elsewhere (a 600 mm beam at ~2260 N); unscaled, the fit would match
+    buckled responses. Within 1e-6 of the paper beam's F_x,cr the listed loads are kept exactly.
+    """
+    from synthesis.model.analysis import fe_critical_load  # analysis imports this module
+
+    ratio = fe_critical_load(fe) / FIT_REFERENCE_F_X_CR_N
+    if not math.isfinite(ratio) or abs(ratio - 1.0) < 1e-6:
+        return np.array(FIT_LOADS_N)
+    return np.array(FIT_LOADS_N) * ratio
 
 
 def fe_strain_response(fe: PlaneFE, F_x: float, f_hz, B: NDArray[np.float64]) -> NDArray[np.complex128]:
@@ -166,15 +175,15 @@ def fit_to_fe_response(mm: ModalModel, fe: PlaneFE) -> tuple[ModalModel, dict]:
     gain at 100-150 Hz is 1.07-1.26x the model's, which a controller tuned to the model pays for with
     stability. Six scale factors on those parameters (M_m, D_zeta,m and C_y,m keep the projection's
     values, so q from strains, eq. 53, is unchanged) minimise the log-magnitude error against the
-    FE at ``FIT_LOADS_N`` x ``FIT_FREQUENCIES_HZ`` (both inputs). The form stays
+    FE at :func:`fit_loads_N` x ``FIT_FREQUENCIES_HZ`` (both inputs). The form stays
     ``A(F_x) = A_e + F_x A_g`` with constant input and output matrices.
 
     Returns the fitted model and ``{"scale": the six factors, "rms_log_error": fitted,
-    "rms_log_error_projection": the projection's}``.
+    "rms_log_error_projection": the projection's, "loads_N": the fit loads}``.
     """
     import scipy.optimize
 
-    F = np.array(FIT_LOADS_N)
+    F = fit_loads_N(fe)
     w = 2 * np.pi * np.array(FIT_FREQUENCIES_HZ)
     target = {"u": np.array([fe_strain_response(fe, Fi, FIT_FREQUENCIES_HZ, fe.B_u0[:, 0]) for Fi in F]),
               "d": np.array([fe_strain_response(fe, Fi, FIT_FREQUENCIES_HZ, fe.B_d0[:, 0]) for Fi in F])}
@@ -196,7 +205,7 @@ def fit_to_fe_response(mm: ModalModel, fe: PlaneFE) -> tuple[ModalModel, dict]:
                         K_g_m=x[1] * mm.K_g_m, B_u_m=x[2] * mm.B_u_m, B_d_m=x[4] * mm.B_d_m, C_y_m=mm.C_y_m,
                         D_u_b=x[3] * mm.D_u_b, D_d_b=x[5] * mm.D_d_b)
     info = {"scale": [float(v) for v in x], "rms_log_error": float(np.sqrt(np.mean(sol.fun ** 2))),
-            "rms_log_error_projection": float(np.sqrt(np.mean(residual(x0) ** 2)))}
+            "rms_log_error_projection": float(np.sqrt(np.mean(residual(x0) ** 2))), "loads_N": F.tolist()}
     return fitted, info
 
 

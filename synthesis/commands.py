@@ -161,7 +161,7 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
             if args.rate_grid is not None and args.load_rate is None:
                 raise _cli_error("--rate-grid needs a bounded --load-rate (the arbitrary-rate synthesis has no "
                                  "load grid)")
-            grid = 7 if args.rate_grid is None else args.rate_grid
+            grid = SynthesisOptions.rate_grid if args.rate_grid is None else args.rate_grid
             if grid < 2:
                 raise _cli_error(f"--rate-grid: expected >= 2 loads, got {grid}")
             options = SynthesisOptions(solver=args.solver, load_rate_N_per_s=args.load_rate, rate_grid=grid)

@@ -308,29 +308,25 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
             loops.append(closed_loop(vd, Ak / w0, Bk * ys / r, Ck / r, Dk * ys))
         if X_cl.shape != loops[0][0].shape:
             cert["error"] = f"recorded X_cl has shape {X_cl.shape}, closed loop has {loops[0][0].shape}"
-        elif rate_bounded:
-            # X_cl(lam) = X_cl + lam (X_cl_1 - X_cl), dX_cl/dt = +-rate (X_cl_1 - X_cl), on the grid only
-            rate = float(dm["rate_scaled"])
-            P1 = np.asarray(dm["X_cl_1"], dtype=float) - X_cl
-            res_rec = brl_rate_residual(loops, lams, X_cl, P1, g_cert, rate)
-            cert.update(recorded_X_residual=res_rec, load_rate_N_per_s=dm.get("load_rate_N_per_s"), grid_N=loads_N)
-            pre = _preconditioned(loops, X_cl + 0.5 * P1) if analysis_lmi else None  # X_cl(1/2) = I
-            ok = False
-            if not analysis_lmi:
-                cert["analysis_lmi_status"] = "skipped"
-            elif pre is not None:
-                ok, status, res, _ = brl_rate_certificate(pre, lams, g_cert, rate, solver=SolverChoice(solver))
-                cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
-            certified = bool(res_rec < 0 or ok)
         else:
-            res_rec = brl_residual(loops, X_cl, g_cert)
+            if rate_bounded:
+                # X_cl(lam) = X_cl + lam (X_cl_1 - X_cl), dX_cl/dt = +-rate (X_cl_1 - X_cl), on the grid only
+                rate = float(dm["rate_scaled"])
+                P1 = np.asarray(dm["X_cl_1"], dtype=float) - X_cl
+                res_rec = brl_rate_residual(loops, lams, X_cl, P1, g_cert, rate)
+                cert.update(load_rate_N_per_s=dm.get("load_rate_N_per_s"), grid_N=loads_N)
+                centre = X_cl + 0.5 * P1  # X_cl(1/2): the fresh LMI runs where it is I
+                fresh = functools.partial(brl_rate_certificate, grid=lams, gamma=g_cert, rate=rate)
+            else:
+                res_rec = brl_residual(loops, X_cl, g_cert)
+                centre = X_cl
+                fresh = functools.partial(brl_certificate, gamma=g_cert)
             cert["recorded_X_residual"] = res_rec
-            pre = _preconditioned(loops, X_cl) if analysis_lmi else None
             ok = False
             if not analysis_lmi:
                 cert["analysis_lmi_status"] = "skipped"
-            elif pre is not None:
-                ok, status, res, _ = brl_certificate(pre, g_cert, solver=SolverChoice(solver))
+            elif (pre := _preconditioned(loops, centre)) is not None:
+                ok, status, res, _ = fresh(pre, solver=SolverChoice(solver))
                 cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
             certified = bool(res_rec < 0 or ok)
         cert["model"] = (f"design model: {W.shape[0]} of {W.shape[1]} states "

@@ -12,6 +12,8 @@ Three parts, each running the candidate beside its baseline in the same process:
    (clock_nanosleep TIMER_ABSTIME, then a short spin) and times each actuator
    frame; a short survey of every transport and wait strategy, then the long
    run (60 s; 5 s with --quick) on the best one, a histogram PNG.
+4. **cosim**: the in-process co-simulation of the active ramp against the same
+   ramp in ZeroMQ lock-step over ipc (:mod:`benchmarks.cosim_bench`).
 
 Results go to a JSON file (``--json``), documented in docs/benchmarks.md.
 Importing this module is cheap; the heavy imports happen in :func:`run`.
@@ -69,6 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "else a random stable 44-state artifact)")
     parser.add_argument("--transports", default=",".join(TRANSPORTS), help="comma list of inproc, ipc, tcp")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-cosim", action="store_true",
+                        help="skip the co-simulation section (cosim.realtime_factor against the lock-step ipc run)")
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -557,6 +561,11 @@ def _summary(res: dict[str, Any]) -> str:
     p = res["paced"]
     lines.append(f"paced {p['seconds']:g} s {p['transport']}/{p['wait']} ({p['loop']}): cycles {p['cycles']}, misses "
                  f"{p['misses']}, miss rate {p['miss_rate']:.2e}, p99.9 {p['p999_us']:.1f} us")
+    c = res.get("cosim")
+    if c is not None:
+        lines.append(f"cosim ramp: {c['realtime_factor']:.1f}x real time (median of {len(c['cosim_runs'])}), "
+                     f"lock-step ipc {c['lockstep_ipc_realtime_factor']:.2f}x, ratio {c['ratio_cosim_over_lockstep']:.0f}x; "
+                     f"{c['us_per_sample']['p50']:.2f} us/sample p50")
     return "\n".join(lines)
 
 
@@ -592,6 +601,11 @@ def run(args: argparse.Namespace) -> int:
             res["step"] = bench_step(ctrl, int(m["step_n"]), int(m["numpy_n"]), int(m["lib_n"]))
             res["roundtrip"] = bench_roundtrip(ctrl, rigs, int(m["ping_n"]), args.budget_us, prog)
             res["paced"], lat = bench_paced(ctrl, rigs, m["survey_s"], m["paced_s"], args.budget_us, prog)
+            if not args.no_cosim:
+                from benchmarks.cosim_bench import bench_cosim
+
+                prog.log("co-simulation against lock-step ...")
+                res["cosim"] = bench_cosim(mode, args.controller, log=prog.log)
         finally:
             for rig in rigs.values():
                 rig.close()

@@ -1,8 +1,15 @@
-"""Compiled core of the emulator: one sample of the truth plant, the load profile, the serving loop.
+"""Compiled core of the emulator: one sample of the truth plant, the load profile, the loops.
 
-Everything here is numba nopython code over preallocated float64/int64 arrays (no allocation in the
-per-sample path). :func:`advance` and :func:`eval_profile` are cached; :func:`serve_loop` calls libzmq
-through ctypes pointers and is compiled once per process (numba cannot cache it).
+Everything here is numba nopython code over preallocated arrays (no allocation in the per-sample
+path). The data crossing the numba boundary travel in named bundles (``typing.NamedTuple``, read by
+attribute in the compiled code): :class:`PlantModel` (what the plant is), :class:`PlantState` (what
+changes: the state and the delay line), :class:`Profile` (the load profile), :class:`RunLimits`
+(when a run stops), :class:`Rings` (rows handed to the writer and the shared counters) and, for the
+in-process co-simulation, :class:`ControllerBundle` (the rt_core controller's arrays).
+
+:func:`advance`, :func:`eval_profile`, :func:`simulate` and :func:`cosim_loop` are cached;
+:func:`serve_loop` calls libzmq through ctypes pointers and is compiled once per process (numba
+cannot cache it).
 
 Integration of one sample ``[t_k, t_k + T)`` (see docs/hil.md):
 
@@ -10,20 +17,28 @@ Integration of one sample ``[t_k, t_k + T)`` (see docs/hil.md):
   with the matrix exponential, precomputed at the ``2 N + 1`` RK4 stage times of the sample
   (``E_nodes``, ``G_nodes``); the stack voltage at those times is limited to +-V_p_limit;
 - the beam (F_x-dependent stiffness, F_x linear within the sample between the profile's values at t_k
-  and t_k + T) and the strain amplifier are integrated with N classical RK4 sub-steps.
+  and t_k + T) and the strain amplifier are integrated with N classical RK4 sub-steps;
+- away from the voltage limit the whole plane is linear over the sample and advanced exactly from a
+  table of transition matrices over F_x.
+
+Delay (``delay_samples`` d of the plant file, quantised to 1/N sample): the output the controller
+computed from sensor frame k acts from ``t_k + (d - 0.5) T`` on, held (ZOH, half a sample of the
+delay). With ``d - 0.5 = m + j/N`` the sample ``[t_k, t_k+1)`` sees ``u_{k-m-1}`` until sub-step j
+and ``u_{k-m}`` after it (``u_a`` and ``u_b`` below; j = 0: ``u_{k-m}`` throughout). The lock-step
+default, d = 1.5, is m = 1, j = 0: the answer to frame k-1 over the whole sample k.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
 
 from rt_core._native import ZMQ_DONTWAIT, now_ns, recv_block, recv_nowait, sleep_until_ns, zmq_send
+from rt_core.kernel import step_kernel
 from rt_core.protocol import SENSOR_FRAME_SIZE, nb_check_actuator, nb_pack_sensor
-
-# --- scalar slots of the model's parameter vector `sc` ---
-S_RU, S_RD, S_DRF, S_GPA, S_VLIM, S_M0, S_E, S_DIRY, S_DIRZ, S_QSCALE, S_T, S_NOISE_Y, S_NOISE_F = range(13)
-N_SCALARS = 13
 
 # --- ring buffer columns ---
 C_T, C_F, C_FM, C_Y0, C_Y1, C_U0, C_U1, C_VP0, C_VP1, C_Q0, C_Q1, C_QT0, C_QT1 = range(13)
@@ -39,20 +54,142 @@ FLAG_OVERRUN = 8  #: real time: the emulator finished the sample after its deadl
 FLAG_CTRL_SAT = 16  #: the applied actuator frame carries StepStatus.SATURATED
 
 # --- control / counter slots (int64 array shared with Python) ---
-K_STOP, K_ROWS, K_WRITTEN, K_REASON, K_MISSES, K_LATE, K_OVERRUNS, K_SEND_FAIL, K_LOST, K_BAD, K_T0, K_STOP_ROW = range(12)
-N_CTL = 12
+(K_STOP, K_ROWS, K_WRITTEN, K_REASON, K_MISSES, K_LATE, K_OVERRUNS, K_SEND_FAIL, K_LOST, K_BAD, K_T0, K_STOP_ROW,
+ K_SAT_RUN) = range(13)
+N_CTL = 13
 
 # --- stop reasons ---
 R_RUNNING, R_DURATION, R_Q_LIMIT, R_SATURATION, R_STOPPED, R_CTRL_TIMEOUT, R_SEND_FAILED, R_RECV_ERROR = range(8)
 REASON_NAMES = ("running", "duration", "q_limit", "saturation", "stopped", "controller_timeout", "send_failed",
                 "recv_error")
 
-#: the exact path is used while the stack voltage stays below this fraction of the limit at five probe
-#: times of the sample; the filter output is band-limited to ~2.2 kHz, so between probes 40 us apart
-#: it cannot climb the remaining 10 % of the limit unless it moves at ~4 kV/ms (RK4 path then)
-LIMIT_MARGIN = 0.9
+# --- delay line: info columns ---
+D_STATUS, D_RTT, D_COMP = range(3)
+#: rows of the delay line (a power of two, > the largest whole delay + 1)
+DELAY_ROWS = 16
+
+#: the exact path is used while the stack voltage stays below this fraction of the limit at every stage
+#: node of the sample (2N+1 nodes, 12.5 us apart at N = 8; one dot product each). The filter output is
+#: band-limited to ~2.2 kHz: between nodes 1/36 of that period apart a sinusoid of amplitude A rises at
+#: most A (1 - cos(pi/36)) = 0.004 A above the larger node value, inside the remaining 1 %
+LIMIT_MARGIN = 0.99
+
+#: the exact path's dot products may be reassociated and fused (vectorised): round-off only, the same in
+#: every loop that calls it. Never 'nnan'/'ninf'.
+_FASTMATH = {"reassoc", "contract"}
 
 _SATURATED_BIT = 0x04  # rt_core.status.StepStatus.SATURATED (not imported: an IntEnum is not a numba constant)
+
+
+class PlantModel(NamedTuple):
+    """Everything the compiled plant reads (one plane; both planes are identical). Built by
+    :func:`hil.emulator.pack_model`; units mm, N, s, t, V. Per plane the state is
+    ``Z[p] = [x_rf (n_rf), eta (n), eta' (n), x_sg (n_sg)]``."""
+
+    K_e_m: NDArray  #: (n, n) modal elastic stiffness, N/mm per t (mass-normalised)
+    K_g_m: NDArray  #: (n, n) modal geometric stiffness per N of axial load
+    D_m: NDArray  #: (n, n) modal damping
+    b_u: NDArray  #: (n,) modal force per V at the stack
+    b_d: NDArray  #: (n,) modal force per N mm of imperfection moment
+    c_strain: NDArray  #: (n,) strain at x_s per modal coordinate
+    c_mid: NDArray  #: (n,) mid-span deflection (mm) per modal coordinate
+    A_sg: NDArray  #: (n_sg, n_sg) strain amplifier (Butterworth, G_sg included)
+    B_sg: NDArray  #: (n_sg,)
+    C_sg: NDArray  #: (n_sg,)
+    E_nodes: NDArray  #: (2N+1, n_rf, n_rf) reconstruction filter exp(A_rf tau_i), tau_i = i T / 2N
+    G_nodes: NDArray  #: (2N+1, n_rf) int_0^tau_i exp(A_rf s) ds B_rf
+    C_rf: NDArray  #: (n_rf,)
+    D_rf: float
+    V_z: NDArray  #: (2N+1, n_rf) unlimited stack voltage at node i = V_z[i] . x_rf(t_k) + V_a[i] u_a + V_b[i] u_b
+    V_a: NDArray  #: (2N+1,)
+    V_b: NDArray  #: (2N+1,) (at the switch node: the value just after it)
+    V_z_left: NDArray  #: (n_rf,) the voltage just before the switch node: V_z_left . x_rf + V_a_left u_a
+    V_a_left: float
+    r_u: float  #: residual flexibility of the truncated modes, strain per V at the stack
+    r_d: float  #: strain per N mm of moment
+    G_pa: float  #: piezo amplifier gain, V/V
+    V_p_limit_V: float  #: stack voltage limit (+-), V
+    M_0_Nmm: float  #: imperfection moment d = (M_0 + e F_x) [dir_y, dir_z], N mm
+    e_mm: float
+    dir_y: float
+    dir_z: float
+    q_per_V: float  #: eq. 53: q (mm) per V of y, 1 / (G_sg C_y,m)
+    T_s: float  #: sample period, s
+    noise_y_V: float  #: rms of the noise on each sampled y, V
+    noise_F_N: float  #: rms of the load cell noise, N
+    delay_whole: int  #: m: whole samples between the frame and the start of its output's action
+    delay_substep: int  #: j: RK4 sub-step (0..N-1) of the sample at which u_a gives way to u_b
+    F_grid: NDArray  #: (G,) loads of the exact-discretisation table, N (uniform)
+    Phi: NDArray  #: (G, nz, nz) transition matrix over one sample
+    Gu_early: NDArray  #: (G, nz) response to u_a (held over the first j/N of the sample)
+    Gu_late: NDArray  #: (G, nz) response to u_b (held over the rest)
+    Ga: NDArray  #: (G, nz) response to d(t_k)
+    Gb: NDArray  #: (G, nz) response to d(t_k+1) - d(t_k) (first-order hold)
+
+
+class PlantState(NamedTuple):
+    """What changes during a run: the planes' state and the delay line of controller outputs."""
+
+    Z: NDArray  #: (2, nz) state of the y and z planes
+    u_line: NDArray  #: (DELAY_ROWS, 2) controller output computed from sensor frame k, at row k % DELAY_ROWS, V
+    info_line: NDArray  #: (DELAY_ROWS, 3) int64: its status word, round trip and compute time (ns, -1: none)
+    work: NDArray  #: (10, max(nz, 2N+1)) scratch
+
+
+class Profile(NamedTuple):
+    """The load profile as the compiled code evaluates it (see :meth:`hil.profiles.LoadProfile.as_arrays`)."""
+
+    code: int  #: 0 constant, 1 ramp, 2 step, 3 table
+    par: NDArray  #: (5,) its numbers, N, N/s, s
+    t_s: NDArray  #: table times, s
+    F_N: NDArray  #: table loads, N
+
+
+class RunLimits(NamedTuple):
+    """When a run ends, and its noise seed."""
+
+    n_max: int  #: samples (-1: until stopped)
+    q_stop_mm: float  #: stop when |q| from strains exceeds this (0: never)
+    sat_hold_samples: int  #: stop after this many samples of continuous saturation (0: never)
+    seed: int  #: noise seed
+
+
+class Rings(NamedTuple):
+    """Rows handed to the writer and the counters shared with Python."""
+
+    fbuf: NDArray  #: (R, N_FCOLS) float columns of each row
+    ibuf: NDArray  #: (R, N_ICOLS) int64 columns
+    ctl: NDArray  #: (N_CTL,) int64 control and counter slots (K_*)
+
+
+class ControllerBundle(NamedTuple):
+    """The rt_core controller's arrays for the co-simulation (:attr:`rt_core.controller.Controller.kernel_args`)."""
+
+    mats: tuple  #: the 10 packed matrices of :func:`rt_core.kernel.pack_matrices`
+    lims: NDArray  #: :func:`rt_core.kernel.make_limits`
+    x: NDArray  #: controller state
+    y: NDArray  #: (2,) scratch for the measured voltages
+    u: NDArray  #: (2,) scratch for the output
+    work: NDArray  #: the step's scratch
+
+
+class Timing(NamedTuple):
+    """Pacing of the served loop."""
+
+    realtime: int  #: 1: own clock; 0: lock-step
+    timeout_ns: int  #: lock-step: longest wait for one answer
+    period_ns: int  #: real time: the sample period
+    spin_ns: int  #: real time: sleep until this long before a tick, then spin
+
+
+class Frames(NamedTuple):
+    """Frame buffers of the served loop (rt_core.protocol) and the clock scratch."""
+
+    raw_s: NDArray
+    rec_s: NDArray
+    raw_a: NDArray
+    rec_a: NDArray
+    ts: NDArray
 
 
 @njit(cache=True)
@@ -88,48 +225,58 @@ def eval_profile(code, par, tt, tF, t):  # pragma: no cover - compiled
     return tF[lo] + w * (tF[hi] - tF[lo])
 
 
-@njit(cache=True)
-def _deriv(Ke, Kg, Dm, bu, bd, cs, Asg, Bsg, sc, x, F, Vp, d, out):  # pragma: no cover - compiled
-    n = bu.shape[0]
-    ns = Bsg.shape[0]
-    yb = sc[S_RU] * Vp + sc[S_RD] * d
+@njit(cache=True, inline="always")
+def _load(prof, t):  # pragma: no cover - compiled
+    return eval_profile(prof.code, prof.par, prof.t_s, prof.F_N, t)
+
+
+@njit(cache=True, inline="always")
+def _deriv(pm, x, F, Vp, d, out):  # pragma: no cover - compiled
+    """d/dt of [eta, eta', x_sg] at load F (N), stack voltage Vp (V) and moment d (N mm)."""
+    n = pm.b_u.shape[0]
+    ns = pm.B_sg.shape[0]
+    yb = pm.r_u * Vp + pm.r_d * d
     for i in range(n):
         out[i] = x[n + i]
-        yb += cs[i] * x[i]
+        yb += pm.c_strain[i] * x[i]
     for i in range(n):
-        acc = bu[i] * Vp + bd[i] * d
+        acc = pm.b_u[i] * Vp + pm.b_d[i] * d
         for j in range(n):
-            acc -= (Ke[i, j] - F * Kg[i, j]) * x[j] + Dm[i, j] * x[n + j]
+            acc -= (pm.K_e_m[i, j] - F * pm.K_g_m[i, j]) * x[j] + pm.D_m[i, j] * x[n + j]
         out[n + i] = acc
     for i in range(ns):
-        acc = Bsg[i] * yb
+        acc = pm.B_sg[i] * yb
         for j in range(ns):
-            acc += Asg[i, j] * x[2 * n + j]
+            acc += pm.A_sg[i, j] * x[2 * n + j]
         out[2 * n + i] = acc
 
 
-@njit(cache=True)
-def _rf_voltage(E, G, Crf, sc, Z, p, u, i):  # pragma: no cover - compiled
-    """Unlimited stack voltage of plane p at stage node i of the sample (exact filter response)."""
-    nrf = Crf.shape[0]
-    v = sc[S_DRF] * u
-    for a in range(nrf):
-        xa = G[i, a] * u
-        for b in range(nrf):
-            xa += E[i, a, b] * Z[p, b]
-        v += Crf[a] * xa
-    return v * sc[S_GPA]
+@njit(cache=True, inline="always")
+def _node_voltage(V_z, V_a, V_b, z, ua, ub, i):  # pragma: no cover - compiled
+    """Unlimited stack voltage (V) at stage node i of the sample from the filter state z at its start."""
+    v = V_a[i] * ua + V_b[i] * ub
+    for a in range(z.shape[0]):
+        v += V_z[i, a] * z[a]
+    return v
+
+
+@njit(cache=True, inline="always")
+def _limit(v, lim):  # pragma: no cover - compiled
+    if v > lim:
+        return lim, 1
+    if v < -lim:
+        return -lim, 1
+    return v, 0
 
 
 @njit(cache=True)
-def _advance_rk4(mdl, Z, p, u, F0, F1, d0, d1, work):  # pragma: no cover - compiled
+def _advance_rk4(pm, Z, p, ua, ub, F0, F1, d0, d1, work):  # pragma: no cover - compiled
     """One sample of plane p with the stack voltage limited at every RK4 stage time; returns 1 if limited."""
-    Ke, Kg, Dm, bu, bd, cs, cm, Asg, Bsg, Csg, E, G, Crf, sc = mdl[:14]
-    n_nodes = E.shape[0]
+    n_nodes = pm.E_nodes.shape[0]
     nsub = (n_nodes - 1) // 2
-    nrf = Crf.shape[0]
+    nrf = pm.C_rf.shape[0]
     nz = Z.shape[1]
-    T = sc[S_T]
+    T = pm.T_s
     h = T / nsub
     lim = 0
     vp = work[0]
@@ -139,20 +286,38 @@ def _advance_rk4(mdl, Z, p, u, F0, F1, d0, d1, work):  # pragma: no cover - comp
     k4 = work[4]
     xt = work[5]
     tmp = work[6]
+    zs = work[8]
+    z = Z[p, :nrf]
+    V_z = pm.V_z
+    V_a = pm.V_a
+    V_b = pm.V_b
     for i in range(n_nodes):
-        v = _rf_voltage(E, G, Crf, sc, Z, p, u, i)
-        if v > sc[S_VLIM]:
-            v = sc[S_VLIM]
-            lim = 1
-        elif v < -sc[S_VLIM]:
-            v = -sc[S_VLIM]
-            lim = 1
+        v, hit = _limit(_node_voltage(V_z, V_a, V_b, z, ua, ub, i), pm.V_p_limit_V)
+        lim |= hit
         vp[i] = v
+    j_s = pm.delay_substep
+    v_left = 0.0  # the voltage just before the switch (u_a), for the last stage of the sub-step before it
+    if j_s > 0:
+        acc = pm.V_a_left * ua
+        for a in range(nrf):
+            acc += pm.V_z_left[a] * z[a]
+        v_left, hit = _limit(acc, pm.V_p_limit_V)
+        lim |= hit
+    # the filter state at the end of the sample: u_a over the first 2 j_s nodes, u_b over the rest
+    E = pm.E_nodes
+    G = pm.G_nodes
+    i_s = 2 * j_s
+    i_b = n_nodes - 1 - i_s
     for a in range(nrf):
-        xa = G[n_nodes - 1, a] * u
+        acc = G[i_s, a] * ua
         for b in range(nrf):
-            xa += E[n_nodes - 1, a, b] * Z[p, b]
-        tmp[a] = xa
+            acc += E[i_s, a, b] * z[b]
+        zs[a] = acc
+    for a in range(nrf):
+        acc = G[i_b, a] * ub
+        for b in range(nrf):
+            acc += E[i_b, a, b] * zs[b]
+        tmp[a] = acc
     x = Z[p, nrf:]
     ns = nz - nrf
     for j in range(nsub):
@@ -165,16 +330,17 @@ def _advance_rk4(mdl, Z, p, u, F0, F1, d0, d1, work):  # pragma: no cover - comp
         da = d0 + (d1 - d0) * ta
         dm = d0 + (d1 - d0) * tm
         db = d0 + (d1 - d0) * tb
-        _deriv(Ke, Kg, Dm, bu, bd, cs, Asg, Bsg, sc, x, Fa, vp[2 * j], da, k1)
+        vb = v_left if j + 1 == j_s else vp[2 * j + 2]
+        _deriv(pm, x, Fa, vp[2 * j], da, k1)
         for i in range(ns):
             xt[i] = x[i] + 0.5 * h * k1[i]
-        _deriv(Ke, Kg, Dm, bu, bd, cs, Asg, Bsg, sc, xt, Fm, vp[2 * j + 1], dm, k2)
+        _deriv(pm, xt, Fm, vp[2 * j + 1], dm, k2)
         for i in range(ns):
             xt[i] = x[i] + 0.5 * h * k2[i]
-        _deriv(Ke, Kg, Dm, bu, bd, cs, Asg, Bsg, sc, xt, Fm, vp[2 * j + 1], dm, k3)
+        _deriv(pm, xt, Fm, vp[2 * j + 1], dm, k3)
         for i in range(ns):
             xt[i] = x[i] + h * k3[i]
-        _deriv(Ke, Kg, Dm, bu, bd, cs, Asg, Bsg, sc, xt, Fb, vp[2 * j + 2], db, k4)
+        _deriv(pm, xt, Fb, vb, db, k4)
         for i in range(ns):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     for a in range(nrf):
@@ -182,33 +348,25 @@ def _advance_rk4(mdl, Z, p, u, F0, F1, d0, d1, work):  # pragma: no cover - comp
     return lim
 
 
-@njit(cache=True)
-def advance(mdl, Z, u, F0, F1, work, force_rk4):  # pragma: no cover - compiled
-    """Advance both planes over one sample with the held real-time output u (V); returns the limit flags.
+@njit(cache=True, fastmath=_FASTMATH)
+def advance(pm, Z, ua, ub, F0, F1, work, force_rk4):  # pragma: no cover - compiled
+    """Advance both planes over one sample; returns the limit flags (FLAG_SAT_Y | FLAG_SAT_Z).
 
-    ``mdl`` (see ``hil.emulator.pack_model``): the continuous matrices, the filter's stage matrices
-    ``E_nodes, G_nodes``, scalars ``sc``, and the exact discretisation tabulated over F_x
-    (``Fgrid``, ``Phi, Gu, Ga, Gb``). Per plane ``Z[p] = [x_rf, eta, eta', x_sg]``; F0/F1 the load (N)
-    at the start and end of the sample, ``work`` (8, >= max(nz, 2N+1)) scratch.
+    ``ua``, ``ub`` (2,): the real-time outputs (V) acting before and after the sample's switch
+    sub-step (see the module docstring; equal for an open-loop run). F0/F1 the load (N) at the start
+    and end of the sample, ``work`` scratch (:class:`PlantState`).
 
-    When the stack voltage stays below ``LIMIT_MARGIN`` times the limit at the probe times, the plane is
+    When the stack voltage stays below ``LIMIT_MARGIN`` times the limit at every stage node, the plane is
     linear over the sample and is advanced exactly (zero-order hold of u, first-order hold of the
     moment d, F_x frozen at the sample's midpoint, the transition matrices interpolated linearly in F_x
     from the table); otherwise it is integrated with RK4 sub-steps and the voltage limited at every
     stage time. ``force_rk4`` selects the RK4 path always (tests).
     """
-    E = mdl[10]
-    G = mdl[11]
-    Crf = mdl[12]
-    sc = mdl[13]
-    Fgrid = mdl[14]
-    Phi = mdl[15]
-    Gu = mdl[16]
-    Ga = mdl[17]
-    Gb = mdl[18]
-    n_nodes = E.shape[0]
+    n_nodes = pm.E_nodes.shape[0]
     nsub = (n_nodes - 1) // 2
+    nrf = pm.C_rf.shape[0]
     nz = Z.shape[1]
+    Fgrid = pm.F_grid
     Fmid = 0.5 * (F0 + F1)
     ng = Fgrid.shape[0]
     dF = Fgrid[1] - Fgrid[0]
@@ -216,124 +374,324 @@ def advance(mdl, Z, u, F0, F1, work, force_rk4):  # pragma: no cover - compiled
     in_table = pos >= 0.0 and pos <= ng - 1.0
     flags = 0
     xn = work[7]
+    V_z = pm.V_z
+    V_a = pm.V_a
+    V_b = pm.V_b
+    Phi = pm.Phi
+    Gue = pm.Gu_early
+    Gul = pm.Gu_late
+    Ga = pm.Ga
+    Gb = pm.Gb
+    i_s = 2 * pm.delay_substep
+    vmax = LIMIT_MARGIN * pm.V_p_limit_V
+    near0 = False
+    near1 = False
     for p in range(2):
-        dirp = sc[S_DIRY] if p == 0 else sc[S_DIRZ]
-        d0 = (sc[S_M0] + sc[S_E] * F0) * dirp
-        d1 = (sc[S_M0] + sc[S_E] * F1) * dirp
+        z = Z[p, :nrf]
         near = force_rk4 or not in_table
         if not near:
-            for i in (0, nsub // 2, nsub, (3 * nsub) // 2, 2 * nsub):
-                if abs(_rf_voltage(E, G, Crf, sc, Z, p, u[p], i)) > LIMIT_MARGIN * sc[S_VLIM]:
+            for i in range(2 * nsub + 1):
+                if abs(_node_voltage(V_z, V_a, V_b, z, ua[p], ub[p], i)) > vmax:
                     near = True
                     break
-        if near:
-            flags |= _advance_rk4(mdl, Z, p, u[p], F0, F1, d0, d1, work) << p
-            continue
+            if not near and i_s > 0:
+                acc = pm.V_a_left * ua[p]
+                for a in range(nrf):
+                    acc += pm.V_z_left[a] * z[a]
+                near = abs(acc) > vmax
+        if p == 0:
+            near0 = near
+        else:
+            near1 = near
+    m0 = pm.M_0_Nmm + pm.e_mm * F0  # N mm, before the direction
+    m1 = pm.M_0_Nmm + pm.e_mm * F1
+    if not (near0 and near1):
+        # exact path, both planes in one pass over the interpolated transition matrices (they share them)
         j = min(int(pos), ng - 2)
         w = pos - j
+        xn1 = work[9]
+        d00 = m0 * pm.dir_y
+        d01 = m0 * pm.dir_z
+        dd0 = (m1 - m0) * pm.dir_y
+        dd1 = (m1 - m0) * pm.dir_z
         for a in range(nz):
-            acc0 = Gu[j, a] * u[p] + Ga[j, a] * d0 + Gb[j, a] * (d1 - d0)
-            acc1 = Gu[j + 1, a] * u[p] + Ga[j + 1, a] * d0 + Gb[j + 1, a] * (d1 - d0)
+            gue = Gue[j, a] + w * (Gue[j + 1, a] - Gue[j, a])
+            gul = Gul[j, a] + w * (Gul[j + 1, a] - Gul[j, a])
+            ga = Ga[j, a] + w * (Ga[j + 1, a] - Ga[j, a])
+            gb = Gb[j, a] + w * (Gb[j + 1, a] - Gb[j, a])
+            s0 = gue * ua[0] + gul * ub[0] + ga * d00 + gb * dd0
+            s1 = gue * ua[1] + gul * ub[1] + ga * d01 + gb * dd1
             for b in range(nz):
-                acc0 += Phi[j, a, b] * Z[p, b]
-                acc1 += Phi[j + 1, a, b] * Z[p, b]
-            xn[a] = (1.0 - w) * acc0 + w * acc1
-        for a in range(nz):
-            Z[p, a] = xn[a]
+                pw = Phi[j, a, b] + w * (Phi[j + 1, a, b] - Phi[j, a, b])
+                s0 += pw * Z[0, b]
+                s1 += pw * Z[1, b]
+            xn[a] = s0
+            xn1[a] = s1
+        if not near0:
+            for a in range(nz):
+                Z[0, a] = xn[a]
+        if not near1:
+            for a in range(nz):
+                Z[1, a] = xn1[a]
+    if near0:
+        flags |= _advance_rk4(pm, Z, 0, ua[0], ub[0], F0, F1, m0 * pm.dir_y, m1 * pm.dir_y, work)
+    if near1:
+        flags |= _advance_rk4(pm, Z, 1, ua[1], ub[1], F0, F1, m0 * pm.dir_z, m1 * pm.dir_z, work) << 1
     return flags
 
 
-@njit(cache=True)
-def outputs(mdl, Z, p):  # pragma: no cover - compiled
+@njit(cache=True, inline="always")
+def outputs(pm, Z, p):  # pragma: no cover - compiled
     """(y in V, true mid-span deflection in mm) of plane p at the current state."""
-    cm = mdl[6]
-    Csg = mdl[9]
-    nrf = mdl[12].shape[0]
-    n = cm.shape[0]
+    nrf = pm.C_rf.shape[0]
+    n = pm.c_mid.shape[0]
     y = 0.0
-    for i in range(Csg.shape[0]):
-        y += Csg[i] * Z[p, nrf + 2 * n + i]
+    for i in range(pm.C_sg.shape[0]):
+        y += pm.C_sg[i] * Z[p, nrf + 2 * n + i]
     q = 0.0
     for i in range(n):
-        q += cm[i] * Z[p, nrf + i]
+        q += pm.c_mid[i] * Z[p, nrf + i]
     return y, q
 
 
-@njit(cache=True)
-def voltage_now(mdl, Z, u, p):  # pragma: no cover - compiled
-    """Stack voltage of plane p (V, limited) at the start of a sample with held u."""
-    sc = mdl[13]
-    Crf = mdl[12]
-    v = sc[S_DRF] * u[p]
-    for a in range(Crf.shape[0]):
-        v += Crf[a] * Z[p, a]
-    v *= sc[S_GPA]
-    return min(max(v, -sc[S_VLIM]), sc[S_VLIM])
+@njit(cache=True, inline="always")
+def voltage_now(pm, Z, u, p):  # pragma: no cover - compiled
+    """Stack voltage of plane p (V, limited) at the start of a sample with u (2,) (V) acting."""
+    v = pm.D_rf * u[p]
+    for a in range(pm.C_rf.shape[0]):
+        v += pm.C_rf[a] * Z[p, a]
+    v *= pm.G_pa
+    return min(max(v, -pm.V_p_limit_V), pm.V_p_limit_V)
+
+
+# ------------------------------------------------------------------------- one sample, shared by the loops
+
+@njit(cache=True, inline="always")
+def _sense(pm, prof, Z, k, fr):  # pragma: no cover - compiled
+    """Sample k at t_k: the load, the load cell, y (noise drawn in this order: F, y, z), q; returns (F0, F1).
+
+    Fills the row's t, F_x, F_x_meas, y, q and q_true columns (u and V_p: :func:`_actuate`).
+    """
+    T = pm.T_s
+    t = k * T
+    F0 = _load(prof, t)
+    F1 = _load(prof, t + T)
+    fr[C_T] = t
+    fr[C_F] = F0
+    fr[C_FM] = F0 + pm.noise_F_N * np.random.standard_normal() if pm.noise_F_N > 0.0 else F0
+    for p in range(2):
+        y, qt = outputs(pm, Z, p)
+        if pm.noise_y_V > 0.0:
+            y += pm.noise_y_V * np.random.standard_normal()
+        fr[C_Y0 + p] = y
+        fr[C_Q0 + p] = y * pm.q_per_V
+        fr[C_QT0 + p] = qt
+    return F0, F1
+
+
+@njit(cache=True, inline="always")
+def _line_rows(pm, k):  # pragma: no cover - compiled
+    """Delay-line rows of u_a (= u_{k-m-1}) and u_b (= u_{k-m}) for sample k."""
+    mask = DELAY_ROWS - 1
+    m = pm.delay_whole
+    return (k - m - 1) & mask, (k - m) & mask
+
+
+@njit(cache=True, inline="always")
+def _push(ps, k, u0, u1, status, rtt, comp):  # pragma: no cover - compiled
+    """Store the controller output computed from sensor frame k in the delay line."""
+    r = k & (DELAY_ROWS - 1)
+    ps.u_line[r, 0] = u0
+    ps.u_line[r, 1] = u1
+    ps.info_line[r, D_STATUS] = status
+    ps.info_line[r, D_RTT] = rtt
+    ps.info_line[r, D_COMP] = comp
+
+
+@njit(cache=True, inline="always")
+def _actuate(pm, ps, k, F0, F1, fr, ir):  # pragma: no cover - compiled
+    """Integrate [t_k, t_k+1) with the delayed outputs; fills the row's u, V_p and int columns; returns flags."""
+    ra, rb = _line_rows(pm, k)
+    ua = ps.u_line[ra]
+    ub = ps.u_line[rb]
+    first = ua if pm.delay_substep > 0 else ub
+    for p in range(2):
+        fr[C_U0 + p] = first[p]
+        fr[C_VP0 + p] = voltage_now(pm, ps.Z, first, p)
+    flags = 0
+    status = ps.info_line[rb, D_STATUS]
+    if status & _SATURATED_BIT:
+        flags |= FLAG_CTRL_SAT
+    flags |= advance(pm, ps.Z, ua, ub, F0, F1, ps.work, False)
+    ir[I_STATUS] = status
+    ir[I_RTT] = ps.info_line[rb, D_RTT]
+    ir[I_COMP] = ps.info_line[rb, D_COMP]
+    return flags
+
+
+@njit(cache=True, inline="always")
+def _stop_reason(run, fr, flags, ctl):  # pragma: no cover - compiled
+    """The experiment's stop conditions on a recorded row; R_RUNNING to go on."""
+    if run.q_stop_mm > 0.0 and np.sqrt(fr[C_Q0] ** 2 + fr[C_Q1] ** 2) > run.q_stop_mm:
+        return R_Q_LIMIT
+    if run.sat_hold_samples > 0:
+        if flags & (FLAG_SAT_Y | FLAG_SAT_Z | FLAG_CTRL_SAT):
+            ctl[K_SAT_RUN] += 1
+        else:
+            ctl[K_SAT_RUN] = 0
+        if ctl[K_SAT_RUN] >= run.sat_hold_samples:
+            return R_SATURATION
+    return R_RUNNING
 
 
 @njit(cache=True)
-def simulate(mdl, Z, prof_code, prof_par, tt, tF, u_seq, k0, force_rk4, y_out, q_out, F_out):  # pragma: no cover
-    """Open-loop run without sockets or noise: row k holds y, q_true, F at t_k; u_seq[k] is held over [t_k, t_k+1)."""
-    T = mdl[13][S_T]
-    n_nodes = mdl[10].shape[0]
+def simulate(pm, Z, prof, u_seq, k0, force_rk4, delayed, y_out, q_out, F_out):  # pragma: no cover
+    """Open-loop run without noise: row k holds y, q_true, F at t_k.
+
+    ``delayed`` False: u_seq[k] is held over [t_k, t_k+1). True: u_seq[k] is the output computed from
+    sample k and acts through the plant's delay (u_a = u_seq[k-m-1], u_b = u_seq[k-m], 0 before the start).
+    """
+    T = pm.T_s
+    n_nodes = pm.E_nodes.shape[0]
     w = max(Z.shape[1], n_nodes)
-    work = np.zeros((8, w))
-    u = np.zeros(2)
+    work = np.zeros((10, w))
+    ua = np.zeros(2)
+    ub = np.zeros(2)
+    m = pm.delay_whole
     for k in range(u_seq.shape[0]):
         t = (k0 + k) * T
-        F0 = eval_profile(prof_code, prof_par, tt, tF, t)
-        F1 = eval_profile(prof_code, prof_par, tt, tF, t + T)
+        F0 = _load(prof, t)
+        F1 = _load(prof, t + T)
         for p in range(2):
-            y_out[k, p], q_out[k, p] = outputs(mdl, Z, p)
+            y_out[k, p], q_out[k, p] = outputs(pm, Z, p)
         F_out[k] = F0
-        u[0] = u_seq[k, 0]
-        u[1] = u_seq[k, 1]
-        advance(mdl, Z, u, F0, F1, work, force_rk4)
+        for p in range(2):
+            if delayed:
+                ua[p] = u_seq[k - m - 1, p] if k - m - 1 >= 0 else 0.0
+                ub[p] = u_seq[k - m, p] if k - m >= 0 else 0.0
+            else:
+                ua[p] = u_seq[k, p]
+                ub[p] = u_seq[k, p]
+        advance(pm, Z, ua, ub, F0, F1, work, force_rk4)
+
+
+@njit(cache=True, nogil=True)
+def cosim_loop(pm, ps, prof, run, ctrl, k0, k1, rings):  # pragma: no cover - compiled
+    """In-process co-simulation of samples k0..k1-1: the truth plant and the rt_core step, no sockets.
+
+    The same arithmetic and order as a lock-step run: per sample k, the outputs at t_k (noise drawn as
+    the emulator draws it), the controller step on them (:func:`rt_core.kernel.step_kernel`, as the
+    controller loop calls it for sensor frame k), its output into the delay line, then the sample
+    integrated with the delayed outputs. Row k goes to ``rings.fbuf[k - k0]`` (the ring holds at least
+    k1 - k0 rows). The noise generator is seeded at k0 == 0 and is numba's per-thread state: call the
+    chunks of one run from one thread, in order. Returns the next k; ``ctl[K_REASON]`` is R_RUNNING
+    while the run goes on.
+    """
+    if k0 == 0:
+        np.random.seed(run.seed)
+    fbuf = rings.fbuf
+    ibuf = rings.ibuf
+    ctl = rings.ctl
+    k = k0
+    reason = R_RUNNING
+    while k < k1:
+        if run.n_max >= 0 and k >= run.n_max:
+            reason = R_DURATION
+            break
+        fr = fbuf[k - k0]
+        ir = ibuf[k - k0]
+        F0, F1 = _sense(pm, prof, ps.Z, k, fr)
+        ctrl.y[0] = fr[C_Y0]
+        ctrl.y[1] = fr[C_Y1]
+        st = step_kernel(ctrl.mats, ctrl.lims, ctrl.x, ctrl.y, fr[C_FM], ctrl.u, ctrl.work)
+        _push(ps, k, ctrl.u[0], ctrl.u[1], st, -1, -1)
+        flags = _actuate(pm, ps, k, F0, F1, fr, ir)
+        ir[I_FLAGS] = flags
+        k += 1
+        reason = _stop_reason(run, fr, flags, ctl)
+        if reason != R_RUNNING:
+            break
+    if reason == R_RUNNING and run.n_max >= 0 and k >= run.n_max:
+        reason = R_DURATION
+    ctl[K_ROWS] = k
+    ctl[K_REASON] = reason
+    if reason != R_RUNNING:
+        ctl[K_STOP_ROW] = k
+    return k
 
 
 @njit(nogil=True)
-def serve_loop(sock, realtime, mdl, Z, prof_code, prof_par, tt, tF, seed, n_max, q_stop, sat_hold,
-               timeout_ns, period_ns, spin_ns, raw_s, rec_s, raw_a, rec_a, ts, fbuf, ibuf, ctl):  # pragma: no cover
+def _wait_answer(sock, fr_, k, t_send, timeout_ns, ps, ctl):  # pragma: no cover - compiled
+    """Lock-step: block for the answer to frame k and push it into the delay line.
+
+    Returns 1 answered, 0 not answered (stop requested or timeout), -2 receive error.
+    """
+    raw_a = fr_.raw_a
+    rec_a = fr_.rec_a
+    ts = fr_.ts
+    t_wait = now_ns(ts)
+    while True:
+        m = recv_block(sock, raw_a)
+        if m == -2:
+            return -2
+        if m == -1:
+            if ctl[K_STOP] != 0 or now_ns(ts) - t_wait > timeout_ns:
+                return 0
+            continue
+        if nb_check_actuator(rec_a, m) != 0:
+            ctl[K_BAD] += 1
+            continue
+        r = rec_a[0]
+        if np.int64(r.seq) != k:
+            ctl[K_LATE] += 1
+            continue
+        _push(ps, k, r.u_y_V, r.u_z_V, np.int64(r.status), now_ns(ts) - t_send, r.compute_ns)
+        return 1
+
+
+@njit(nogil=True)
+def serve_loop(sock, pm, ps, prof, run, tm, fr_, rings):  # pragma: no cover
     """The emulator's loop over one PAIR socket (compiled, GIL released).
 
-    Lock-step (``realtime == 0``): per sample k, sample the outputs at t_k, send sensor frame k (blocking),
-    integrate [t_k, t_k+1) with the held u (the answer to frame k-1), then wait for the answer to
-    frame k, which is held over [t_k+1, t_k+2): 1.5 samples of effective delay. Real time: sample k
-    starts at t0 + k period; the answer to frame k-1 is applied if it arrived before that, else u is
-    held and a miss counted; frames are sent without waiting.
+    Lock-step (``tm.realtime == 0``): per sample k, sample the outputs at t_k, send sensor frame k
+    (blocking), wait for the answer to frame k (before integrating when the delay is under 1.5
+    samples, after otherwise), integrate [t_k, t_k+1) with the delayed outputs. With the default delay
+    of 1.5 samples the answer to frame k is held over [t_k+1, t_k+2). Real time: sample k starts at
+    t0 + k period; the answer to frame k-1 enters the delay line if it arrived before that, else the
+    previous output is held and a miss counted; frames are sent without waiting (whole delays of at
+    least one sample only: ``pm.delay_whole >= 1``).
 
-    Rows go to the ring buffers ``fbuf`` (R, N_FCOLS) and ``ibuf`` (R, N_ICOLS); ``ctl[K_ROWS]`` is
-    published after each row. Lock-step waits for the writer when the ring is full; real time
-    overwrites and counts lost rows. Returns the number of rows.
+    Rows go to the ring buffers ``rings.fbuf`` (R, N_FCOLS) and ``rings.ibuf`` (R, N_ICOLS);
+    ``ctl[K_ROWS]`` is published after each row. Lock-step waits for the writer when the ring is full;
+    real time overwrites and counts lost rows. Returns the number of rows.
     """
-    np.random.seed(seed)
-    sc = mdl[13]
-    T = sc[S_T]
-    nY = sc[S_NOISE_Y]
-    nF = sc[S_NOISE_F]
+    np.random.seed(run.seed)
+    fbuf = rings.fbuf
+    ibuf = rings.ibuf
+    ctl = rings.ctl
+    raw_s = fr_.raw_s
+    rec_s = fr_.rec_s
+    raw_a = fr_.raw_a
+    rec_a = fr_.rec_a
+    ts = fr_.ts
+    realtime = tm.realtime
+    period_ns = tm.period_ns
     R = fbuf.shape[0]
-    n_nodes = mdl[10].shape[0]
-    w = max(Z.shape[1], n_nodes)
-    work = np.zeros((8, w))
-    u = np.zeros(2)
-    status_applied = 0
-    rtt_applied = -1
-    comp_applied = -1
-    sat_run = 0
+    early = pm.delay_whole == 0  # lock-step: the answer to frame k acts within sample k
     t_send = 0
     t0 = now_ns(ts) + 2 * period_ns
     ctl[K_T0] = t0
     k = 0
     reason = R_DURATION
-    while n_max < 0 or k < n_max:
+    while run.n_max < 0 or k < run.n_max:
         if ctl[K_STOP] != 0:
             reason = R_STOPPED
             break
         flags = 0
         if realtime:
             t_k = t0 + k * period_ns
-            if now_ns(ts) < t_k - spin_ns:
-                sleep_until_ns(t_k - spin_ns, ts)
+            if now_ns(ts) < t_k - tm.spin_ns:
+                sleep_until_ns(t_k - tm.spin_ns, ts)
             while now_ns(ts) < t_k:
                 pass
             got = False
@@ -349,22 +707,15 @@ def serve_loop(sock, realtime, mdl, Z, prof_code, prof_par, tt, tF, seed, n_max,
                 r = rec_a[0]
                 if np.int64(r.seq) == k - 1:
                     got = True
-                    u[0] = r.u_y_V
-                    u[1] = r.u_z_V
-                    status_applied = np.int64(r.status)
-                    rtt_applied = now_ns(ts) - r.t_sensor_ns
-                    comp_applied = r.compute_ns
+                    _push(ps, k - 1, r.u_y_V, r.u_z_V, np.int64(r.status), now_ns(ts) - r.t_sensor_ns,
+                          r.compute_ns)
                 else:
                     ctl[K_LATE] += 1
             if k > 0 and not got:
                 flags |= FLAG_MISS
                 ctl[K_MISSES] += 1
-                rtt_applied = -1
-                comp_applied = -1
-        t = k * T
-        F0 = eval_profile(prof_code, prof_par, tt, tF, t)
-        F1 = eval_profile(prof_code, prof_par, tt, tF, t + T)
-        Fm = F0 + nF * np.random.standard_normal() if nF > 0.0 else F0
+                prev = (k - 2) & (DELAY_ROWS - 1)  # hold the previous output
+                _push(ps, k - 1, ps.u_line[prev, 0], ps.u_line[prev, 1], ps.info_line[prev, D_STATUS], -1, -1)
         row = k % R
         if not realtime:
             while k - ctl[K_WRITTEN] >= R and ctl[K_STOP] == 0:  # the writer is behind: wait, never overwrite
@@ -372,83 +723,44 @@ def serve_loop(sock, realtime, mdl, Z, prof_code, prof_par, tt, tF, seed, n_max,
         elif k - ctl[K_WRITTEN] >= R:
             ctl[K_LOST] += 1
         fr = fbuf[row]
-        fr[C_T] = t
-        fr[C_F] = F0
-        fr[C_FM] = Fm
-        for p in range(2):
-            y, qt = outputs(mdl, Z, p)
-            if nY > 0.0:
-                y += nY * np.random.standard_normal()
-            fr[C_Y0 + p] = y
-            fr[C_Q0 + p] = y * sc[S_QSCALE]
-            fr[C_QT0 + p] = qt
-            fr[C_U0 + p] = u[p]
-            fr[C_VP0 + p] = voltage_now(mdl, Z, u, p)
+        ir = ibuf[row]
+        F0, F1 = _sense(pm, prof, ps.Z, k, fr)
         t_send = now_ns(ts)
-        nb_pack_sensor(rec_s, k, t_send, Fm, fr[C_Y0], fr[C_Y1])
+        nb_pack_sensor(rec_s, k, t_send, fr[C_FM], fr[C_Y0], fr[C_Y1])
         rc = zmq_send(sock, raw_s.ctypes.data, SENSOR_FRAME_SIZE, ZMQ_DONTWAIT if realtime else 0)
         if rc != SENSOR_FRAME_SIZE:
             ctl[K_SEND_FAIL] += 1
             if not realtime:
                 reason = R_SEND_FAILED
                 break
-        if status_applied & _SATURATED_BIT:
-            flags |= FLAG_CTRL_SAT
-        flags |= advance(mdl, Z, u, F0, F1, work, False)
-        if realtime and now_ns(ts) > t0 + (k + 1) * period_ns:
-            flags |= FLAG_OVERRUN
-            ctl[K_OVERRUNS] += 1
-        ir = ibuf[row]
-        ir[I_STATUS] = status_applied
-        ir[I_FLAGS] = flags
-        ir[I_RTT] = rtt_applied
-        ir[I_COMP] = comp_applied
-        if not realtime:
-            # wait for the answer to frame k; it is applied over [t_k+1, t_k+2)
-            t_wait = now_ns(ts)
-            answered = False
-            while not answered:
-                m = recv_block(sock, raw_a)
-                if m == -2:
-                    reason = R_RECV_ERROR
-                    break
-                if m == -1:
-                    if ctl[K_STOP] != 0 or now_ns(ts) - t_wait > timeout_ns:
-                        break
-                    continue
-                if nb_check_actuator(rec_a, m) != 0:
-                    ctl[K_BAD] += 1
-                    continue
-                r = rec_a[0]
-                if np.int64(r.seq) != k:
-                    ctl[K_LATE] += 1
-                    continue
-                answered = True
-                u[0] = r.u_y_V
-                u[1] = r.u_z_V
-                status_applied = np.int64(r.status)
-                rtt_applied = now_ns(ts) - t_send
-                comp_applied = r.compute_ns
-            if not answered:
+        answered = 1
+        if not realtime and early:
+            answered = _wait_answer(sock, fr_, k, t_send, tm.timeout_ns, ps, ctl)
+        if answered == 1:
+            flags |= _actuate(pm, ps, k, F0, F1, fr, ir)
+            if realtime and now_ns(ts) > t0 + (k + 1) * period_ns:
+                flags |= FLAG_OVERRUN
+                ctl[K_OVERRUNS] += 1
+            ir[I_FLAGS] = flags
+            if not realtime and not early:
+                answered = _wait_answer(sock, fr_, k, t_send, tm.timeout_ns, ps, ctl)
+        if answered != 1:
+            if early:  # the row was never integrated: not recorded
+                ctl[K_ROWS] = k
+            else:
                 k += 1
                 ctl[K_ROWS] = k
-                if reason != R_RECV_ERROR:
-                    reason = R_STOPPED if ctl[K_STOP] != 0 else R_CTRL_TIMEOUT
-                break
+            if answered == -2:
+                reason = R_RECV_ERROR
+            else:
+                reason = R_STOPPED if ctl[K_STOP] != 0 else R_CTRL_TIMEOUT
+            break
         k += 1
         ctl[K_ROWS] = k
-        # stop conditions of the experiment, checked on the recorded row
-        if q_stop > 0.0 and np.sqrt(fr[C_Q0] ** 2 + fr[C_Q1] ** 2) > q_stop:
-            reason = R_Q_LIMIT
+        reason = _stop_reason(run, fr, flags, ctl)
+        if reason != R_RUNNING:
             break
-        if sat_hold > 0:
-            if flags & (FLAG_SAT_Y | FLAG_SAT_Z | FLAG_CTRL_SAT):
-                sat_run += 1
-            else:
-                sat_run = 0
-            if sat_run >= sat_hold:
-                reason = R_SATURATION
-                break
+        reason = R_DURATION
     ctl[K_REASON] = reason
     ctl[K_STOP_ROW] = k
     return k

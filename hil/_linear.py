@@ -1,7 +1,7 @@
 """Linear check of a controller against the truth plant: closed-loop spectral radius at frozen loads.
 
 Without the voltage limit and with F_x frozen, the sampled truth plant (exact discretisation, the
-1.5-sample effective delay of the emulator: u_k held over [t_k+1, t_k+2)) and the discrete
+emulator's delay: by default 1.5 samples, u_k held over [t_k+1, t_k+2)) and the discrete
 controller of the artifact form one linear system. Its spectral radius below 1 means the lock-step
 emulation is stable at that load; above 1, the frequency of the dominant eigenvalue says which
 mode escapes (e.g. spillover of the third bending mode, which the one-mode design model lacks).
@@ -21,31 +21,49 @@ __all__ = ["closed_loop_radius", "loop_gain"]
 
 
 def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dict]:
-    """Spectral radius and frequency (Hz) of the dominant closed-loop eigenvalue at each load (N)."""
+    """Spectral radius and frequency (Hz) of the dominant closed-loop eigenvalue at each load (N).
+
+    The emulator's delay (:meth:`hil.truth.TruthModel.delay`, m whole samples and j of N sub-steps)
+    enters as a line of past outputs: ``z_k+1 = Phi z_k + Gu_early u_k-m-1 + Gu_late u_k-m``.
+    """
     T = 1.0 / model.params.f_s
-    Phi, Gu, _, _ = _discretise(model, np.asarray(loads_N, float), T)
+    m, j, _ = model.delay()
+    nsub = model.substeps()
+    Phi, Gu, _, _, Gu_late = _discretise(model, np.asarray(loads_N, float), T, late_fraction=1.0 - j / nsub)
+    Gu_early = Gu - Gu_late if j else np.zeros_like(Gu)
     nrf, n = model.rf.n, model.n_modes
     nz = Phi.shape[1]
     C = np.zeros(nz)
     C[nrf + 2 * n:] = model.sg.C[0]
+    nw = m + 1  # stored past outputs u_k-1 .. u_k-m-1, two channels each
     out = []
     for i, F in enumerate(loads_N):
         Ad, Bd, Cd, Dd = art.discrete_at(float(min(max(F, art.F_x_min), art.F_x_max)))  # the runtime clamps F_x
         nc = Ad.shape[0]
-        N = 2 * nz + nc + 2
+        N = 2 * nz + nc + 2 * nw
+        c = slice(2 * nz, 2 * nz + nc)
+        Cy = np.zeros((2, N))
+        for p in range(2):
+            Cy[p, p * nz:(p + 1) * nz] = C
+        U = Dd @ Cy  # u_k as a function of the state
+        U[:, c] += Cd
+
+        def w(idx: int) -> np.ndarray:  # the row map of u_k-idx (idx = 0: the output now)
+            if idx == 0:
+                return U
+            R = np.zeros((2, N))
+            R[:, 2 * nz + nc + 2 * (idx - 1):2 * nz + nc + 2 * idx] = np.eye(2)
+            return R
+
         A = np.zeros((N, N))
-        Cy = np.zeros((2, 2 * nz))
         for p in range(2):
             s = slice(p * nz, (p + 1) * nz)
             A[s, s] = Phi[i]
-            A[s, 2 * nz + nc + p] = Gu[i]  # the held output w_k = u_{k-1}
-            Cy[p, s] = C
-        c = slice(2 * nz, 2 * nz + nc)
-        w = slice(2 * nz + nc, N)
-        A[c, :2 * nz] = Bd @ Cy
-        A[c, c] = Ad
-        A[w, :2 * nz] = Dd @ Cy
-        A[w, c] = Cd
+            A[s] += np.outer(Gu_late[i], w(m)[p]) + np.outer(Gu_early[i], w(m + 1)[p])
+        A[c] = Bd @ Cy
+        A[c, c] += Ad
+        for idx in range(1, nw + 1):  # u_k-idx at k+1 is u_k-idx+1 at k
+            A[2 * nz + nc + 2 * (idx - 1):2 * nz + nc + 2 * idx] = w(idx - 1)
         ev = np.linalg.eigvals(A)
         k = int(np.argmax(np.abs(ev)))
         out.append({"F_x_N": float(F), "radius": float(abs(ev[k])),

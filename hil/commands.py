@@ -96,7 +96,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                                    "summary.json.")
     p.add_argument("experiment", choices=("ramp", "step"))
     p.add_argument("--mode", choices=("passive", "active", "both"), default="both")
-    p.add_argument("--transport", choices=("inproc", "ipc", "tcp"), default="ipc")
+    p.add_argument("--transport", choices=("inproc", "ipc", "tcp", "cosim"), default="ipc",
+                   help="how plant and controller meet: ZeroMQ lock-step over inproc/ipc/tcp (the emulator in its "
+                        "own process for ipc/tcp), or cosim: both in one compiled in-process loop, the same rows "
+                        "20-50x faster (docs/hil.md)")
     p.add_argument("--realtime", action="store_true", help="emulator on its own 5 kHz clock instead of lock-step")
     p.add_argument("--duration", type=float, metavar="S", help=argparse.SUPPRESS)  # shorter runs (tests)
     _common_run_args(p)

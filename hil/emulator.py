@@ -42,7 +42,7 @@ from hil.calibration import Calibration, calibrate
 from hil.profiles import LoadProfile, parse_profile
 from hil.truth import PlantConfig, TruthModel, build_truth_model, load_plant_config
 
-__all__ = ["Emulator", "EmulatorResult", "pack_model", "plane_system", "add_emulator_arguments", "emulator_main",
+__all__ = ["Emulator", "EmulatorResult", "pack_model", "new_state", "profile_bundle", "plane_system", "add_emulator_arguments", "emulator_main",
            "serve_and_record", "warm_up", "wait_for_peer", "RING_ROWS", "HANDSHAKE_TIMEOUT_S"]
 
 #: rows of the ring between the compiled loop and the writer (13 s at 5 kHz)
@@ -111,11 +111,15 @@ def plane_system(model: TruthModel, F_x: float) -> tuple[NDArray, NDArray, NDArr
     return A, Bu, Bd
 
 
-def _discretise(model: TruthModel, F_x: NDArray, T: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float = 1.0
+                ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """Exact discretisation over T at each load of ``F_x``: ZOH of u, first-order hold of d.
 
     ``x(T) = Phi x + Gu u + Ga d(0) + Gb (d(T) - d(0))``, from one block exponential per load
     (Van Loan, "Computing integrals involving the matrix exponential", IEEE TAC 1978), batched.
+    Returns ``(Phi, Gu, Ga, Gb, Gu_late)`` with ``Gu_late = int_0^{late_fraction T} exp(A s) ds B_u``:
+    the part of Gu due to a u held over the last ``late_fraction`` of the sample (the delay line's
+    u_b; 1.0: all of Gu).
     """
     nz = plane_system(model, 0.0)[0].shape[0]
     M = np.zeros((len(F_x), nz + 3, nz + 3))
@@ -126,36 +130,80 @@ def _discretise(model: TruthModel, F_x: NDArray, T: float) -> tuple[NDArray, NDA
         M[i, :nz, nz + 1] = Bd
         M[i, nz + 1, nz + 2] = 1.0 / T  # d' = (d(T) - d(0)) / T carried by the last state
     ex = scipy.linalg.expm(M * T)
-    return ex[:, :nz, :nz], ex[:, :nz, nz], ex[:, :nz, nz + 1], ex[:, :nz, nz + 2]
+    Gu = ex[:, :nz, nz]
+    Gu_late = Gu if late_fraction == 1.0 else scipy.linalg.expm(M[:, :nz + 1, :nz + 1] * (late_fraction * T))[:, :nz, nz]
+    return ex[:, :nz, :nz], Gu, ex[:, :nz, nz + 1], ex[:, :nz, nz + 2], Gu_late
 
 
-def pack_model(model: TruthModel, calib: Calibration, noise: bool = True, F_table_max_N: float | None = None) -> tuple:
-    """The tuple of arrays the compiled kernel reads (see :func:`hil._kernel.advance`).
+def _node_voltage_forms(E: NDArray, G: NDArray, C_rf: NDArray, D_rf: float, G_pa: float, i_s: int
+                        ) -> tuple[NDArray, NDArray, NDArray, NDArray, float]:
+    """The stack voltage at each stage node as a linear form of the filter state at t_k, u_a and u_b.
+
+    u_a acts until node ``i_s``, u_b from it (``i_s`` = 0: u_b throughout). Precomputed so that the
+    per-sample probes and the RK4 stage voltages are one dot product each (docs/hil.md).
+    """
+    n_nodes, nrf = G.shape
+    V_z = np.zeros((n_nodes, nrf))
+    V_a = np.zeros(n_nodes)
+    V_b = np.zeros(n_nodes)
+    for i in range(n_nodes):
+        if i_s == 0 or i < i_s:
+            V_z[i] = G_pa * C_rf @ E[i]
+            (V_b if i_s == 0 else V_a)[i] = G_pa * (D_rf + C_rf @ G[i])
+        else:
+            ii = i - i_s
+            V_z[i] = G_pa * C_rf @ E[ii] @ E[i_s]
+            V_a[i] = G_pa * C_rf @ E[ii] @ G[i_s]
+            V_b[i] = G_pa * (D_rf + C_rf @ G[ii])
+    return V_z, V_a, V_b, G_pa * C_rf @ E[i_s], float(G_pa * (D_rf + C_rf @ G[i_s]))
+
+
+def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
+               F_table_max_N: float | None = None) -> K.PlantModel:
+    """The named bundle the compiled kernel reads (:class:`hil._kernel.PlantModel`).
 
     The exact discretisation is tabulated every ``F_TABLE_STEP_N`` from 0 to ``F_table_max_N``
-    (default 1.2 F_x,max of the parameters); loads outside the table use the RK4 path.
+    (default 1.2 F_x,max of the parameters); loads outside the table use the RK4 path. The delay is
+    the model's (:meth:`hil.truth.TruthModel.delay`).
     """
     p, pl = model.params, model.plant
     T = 1.0 / p.f_s
     nsub = model.substeps()
+    m_whole, j_sub, _ = model.delay()
     E, G = _stage_matrices(model.rf.A, model.rf.B, T, nsub)
-    sc = np.zeros(K.N_SCALARS)
     th = math.radians(calib.direction_deg)
-    sc[K.S_RU], sc[K.S_RD], sc[K.S_DRF] = model.r_u, model.r_d, float(model.rf.D[0, 0])
-    sc[K.S_GPA], sc[K.S_VLIM] = p.G_pa, pl.V_p_limit_V
-    sc[K.S_M0], sc[K.S_E] = calib.M_0_Nmm, calib.e_mm
-    sc[K.S_DIRY], sc[K.S_DIRZ] = math.cos(th), math.sin(th)
-    sc[K.S_QSCALE] = 1.0 / (p.G_sg * model.C_y_m)  # eq. 53 with y_b = y / G_sg
-    sc[K.S_T] = T
-    sc[K.S_NOISE_Y] = pl.noise_y_V if noise else 0.0
-    sc[K.S_NOISE_F] = pl.noise_F_N if noise else 0.0
     F_hi = 1.2 * p.F_x_max if F_table_max_N is None else F_table_max_N
     Fgrid = np.arange(0.0, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
-    Phi, Gu, Ga, Gb = _discretise(model, Fgrid, T)
+    Phi, Gu, Ga, Gb, Gu_late = _discretise(model, Fgrid, T, late_fraction=1.0 - j_sub / nsub)
+    Gu_early = np.zeros_like(Gu) if j_sub == 0 else Gu - Gu_late
+    V_z, V_a, V_b, V_z_left, V_a_left = _node_voltage_forms(E, G, model.rf.C[0], float(model.rf.D[0, 0]),
+                                                            float(p.G_pa), 2 * j_sub)
     c = np.ascontiguousarray
-    return (c(model.K_e_m), c(model.K_g_m), c(model.D_m), c(model.b_u), c(model.b_d), c(model.c_strain),
-            c(model.c_mid), c(model.sg.A), c(model.sg.B[:, 0]), c(model.sg.C[0]), c(E), c(G), c(model.rf.C[0]), sc,
-            Fgrid, c(Phi), c(Gu), c(Ga), c(Gb))
+    return K.PlantModel(
+        K_e_m=c(model.K_e_m), K_g_m=c(model.K_g_m), D_m=c(model.D_m), b_u=c(model.b_u), b_d=c(model.b_d),
+        c_strain=c(model.c_strain), c_mid=c(model.c_mid), A_sg=c(model.sg.A), B_sg=c(model.sg.B[:, 0]),
+        C_sg=c(model.sg.C[0]), E_nodes=c(E), G_nodes=c(G), C_rf=c(model.rf.C[0]), D_rf=float(model.rf.D[0, 0]),
+        V_z=c(V_z), V_a=c(V_a), V_b=c(V_b), V_z_left=c(V_z_left), V_a_left=V_a_left,
+        r_u=float(model.r_u), r_d=float(model.r_d), G_pa=float(p.G_pa), V_p_limit_V=float(pl.V_p_limit_V),
+        M_0_Nmm=float(calib.M_0_Nmm), e_mm=float(calib.e_mm), dir_y=math.cos(th), dir_z=math.sin(th),
+        q_per_V=1.0 / (p.G_sg * model.C_y_m),  # eq. 53 with y_b = y / G_sg
+        T_s=T, noise_y_V=float(pl.noise_y_V) if noise else 0.0, noise_F_N=float(pl.noise_F_N) if noise else 0.0,
+        delay_whole=int(m_whole), delay_substep=int(j_sub),
+        F_grid=Fgrid, Phi=c(Phi), Gu_early=c(Gu_early), Gu_late=c(Gu_late), Ga=c(Ga), Gb=c(Gb))
+
+
+def new_state(pm: K.PlantModel, Z: NDArray) -> K.PlantState:
+    """A fresh :class:`hil._kernel.PlantState` from the planes' state Z (2, nz): empty delay line (0 V)."""
+    w = max(Z.shape[1], pm.E_nodes.shape[0])
+    return K.PlantState(Z=np.ascontiguousarray(Z, float), u_line=np.zeros((K.DELAY_ROWS, 2)),
+                        info_line=np.full((K.DELAY_ROWS, 3), -1, np.int64) * np.array([0, 1, 1]),
+                        work=np.zeros((10, w)))
+
+
+def profile_bundle(profile: LoadProfile) -> K.Profile:
+    """The load profile as the compiled code takes it."""
+    code, par, tt, tF = profile.as_arrays()
+    return K.Profile(code=int(code), par=par, t_s=tt, F_N=tF)
 
 
 @dataclass
@@ -190,7 +238,7 @@ class Emulator:
         self.model = build_truth_model(self.config)
         self.calibration = calibrate(self.model)
         self.profile = profile or parse_profile(None)
-        self.mdl = pack_model(self.model, self.calibration, noise=noise)
+        self.pm = pack_model(self.model, self.calibration, noise=noise)
         self.ctl = np.zeros(K.N_CTL, np.int64)
         self.f_s = self.model.params.f_s
 
@@ -207,9 +255,12 @@ class Emulator:
             Z[p] = -np.linalg.solve(A, Bd * self.calibration.moment_Nmm(F0) * dirp)
         return Z
 
-    def simulate(self, u_seq: NDArray, Z: NDArray | None = None, force_rk4: bool = False
+    def simulate(self, u_seq: NDArray, Z: NDArray | None = None, force_rk4: bool = False, delayed: bool = False
                  ) -> tuple[NDArray, NDArray, NDArray]:
         """Open-loop run without sockets (noise not applied): u_seq (n, 2) V held per sample.
+
+        ``delayed``: u_seq[k] is the output computed from sample k, applied through the plant's delay
+        (:meth:`hil.truth.TruthModel.delay`) instead of held over [t_k, t_k+1).
 
         Returns y (n, 2) V, q_true (n, 2) mm, F_x (n,) N at the sample times t_k = k / f_s.
         """
@@ -217,8 +268,7 @@ class Emulator:
         u_seq = np.ascontiguousarray(u_seq, float)
         n = u_seq.shape[0]
         y, q, F = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
-        code, par, tt, tF = self.profile.as_arrays()
-        K.simulate(self.mdl, Z, code, par, tt, tF, u_seq, 0, bool(force_rk4), y, q, F)
+        K.simulate(self.pm, Z, profile_bundle(self.profile), u_seq, 0, bool(force_rk4), bool(delayed), y, q, F)
         return y, q, F
 
     def request_stop(self) -> None:
@@ -239,14 +289,19 @@ class Emulator:
         from rt_core._native import timespec
         from rt_core.protocol import actuator_buffer, sensor_buffer
 
-        dur = self.profile.duration_s if duration_s is None else duration_s
-        n_max = -1 if math.isinf(dur) else int(round(dur * self.f_s))
+        if realtime and self.pm.delay_whole < 1:
+            raise ValueError(f"emulator: real time needs delay_samples >= 1.5 (the answer to frame k can only act "
+                             f"from sample k+1), got {self.model.params.delay_samples}; use lock-step")
         fbuf = np.zeros((RING_ROWS, K.N_FCOLS))
         ibuf = np.zeros((RING_ROWS, K.N_ICOLS), np.int64)
-        Z = self.initial_state()
-        code, par, tt, tF = self.profile.as_arrays()
-        raw_s, rec_s = sensor_buffer()
-        raw_a, rec_a = actuator_buffer()
+        ps = new_state(self.pm, self.initial_state())
+        prof = profile_bundle(self.profile)
+        run = self.run_limits(duration_s, q_stop_mm, sat_hold_s)
+        tm = K.Timing(realtime=int(realtime), timeout_ns=int(timeout_s * 1e9), period_ns=int(round(1e9 / self.f_s)),
+                      spin_ns=SPIN_NS)
+        frames = K.Frames(*sensor_buffer(), *actuator_buffer(), timespec())
+        rings = K.Rings(fbuf=fbuf, ibuf=ibuf, ctl=self.ctl)
+        self.ctl[K.K_SAT_RUN] = 0
         sock.setsockopt(zmq.RCVTIMEO, RECV_POLL_MS)
         sock.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
         ctl = self.ctl
@@ -260,10 +315,7 @@ class Emulator:
                 hygiene["emulator_thread"] = apply_rt_hygiene(fifo_priority=REALTIME_FIFO_PRIORITY,
                                                               lock_memory=False).as_dict()
             try:
-                K.serve_loop(sock.underlying, int(realtime), self.mdl, Z, code, par, tt, tF,
-                             int(self.config.plant.seed), n_max, float(q_stop_mm), int(round(sat_hold_s * self.f_s)),
-                             int(timeout_s * 1e9), int(round(1e9 / self.f_s)), SPIN_NS,
-                             raw_s, rec_s, raw_a, rec_a, timespec(), fbuf, ibuf, ctl)
+                K.serve_loop(sock.underlying, self.pm, ps, prof, run, tm, frames, rings)
             except BaseException as exc:  # pragma: no cover - reported below
                 err.append(exc)
                 ctl[K.K_REASON] = K.R_RECV_ERROR
@@ -291,6 +343,13 @@ class Emulator:
         return EmulatorResult(reason=K.REASON_NAMES[int(ctl[K.K_REASON])], rows=int(ctl[K.K_ROWS]),
                               counters=counters, wall_s=time.monotonic() - t_wall,
                               extra={"hygiene": hygiene} if hygiene else {})
+
+    def run_limits(self, duration_s: float | None, q_stop_mm: float, sat_hold_s: float) -> K.RunLimits:
+        """When a run ends (``duration_s`` None: the profile's duration) and its noise seed."""
+        dur = self.profile.duration_s if duration_s is None else duration_s
+        n_max = -1 if math.isinf(dur) else int(round(dur * self.f_s))
+        return K.RunLimits(n_max=n_max, q_stop_mm=float(q_stop_mm), sat_hold_samples=int(round(sat_hold_s * self.f_s)),
+                           seed=int(self.config.plant.seed))
 
     def _drain(self, fbuf: NDArray, ibuf: NDArray, recorder: Any) -> None:
         ctl = self.ctl
@@ -322,7 +381,8 @@ class Emulator:
                 "n_modes_per_plane": m.n_modes, "rk4_substeps": m.substeps(),
                 "mode_frequencies_hz_at_F_x_m": (m.omega_m / (2 * math.pi)).tolist(),
                 "fe_critical_load_N": m.fe_critical_load_N, "C_y_m": m.C_y_m, "G_sg": m.params.G_sg,
-                "f_s_Hz": self.f_s, "effective_delay_samples": 1.5, "seed": int(self.config.plant.seed),
+                "f_s_Hz": self.f_s, "delay_samples": m.params.delay_samples,
+                "effective_delay_samples": m.delay()[2], "seed": int(self.config.plant.seed),
                 "noise_y_V_rms": m.plant.noise_y_V, "noise_F_N_rms": m.plant.noise_F_N,
                 "V_p_limit_V": m.plant.V_p_limit_V}
 
@@ -416,10 +476,12 @@ def warm_up(emu: Emulator) -> None:
     from rt_core.protocol import actuator_buffer, sensor_buffer
 
     emu.simulate(np.zeros((2, 2)))
-    code, par, tt, tF = emu.profile.as_arrays()
-    K.serve_loop(0, 0, emu.mdl, emu.initial_state(), code, par, tt, tF, 0, 0, 0.0, 0, 1, 200_000, SPIN_NS,
-                 *sensor_buffer(), *actuator_buffer(), timespec(), np.zeros((1, K.N_FCOLS)),
-                 np.zeros((1, K.N_ICOLS), np.int64), np.zeros(K.N_CTL, np.int64))
+    K.serve_loop(0, emu.pm, new_state(emu.pm, emu.initial_state()), profile_bundle(emu.profile),
+                 K.RunLimits(n_max=0, q_stop_mm=0.0, sat_hold_samples=0, seed=0),
+                 K.Timing(realtime=0, timeout_ns=1, period_ns=200_000, spin_ns=SPIN_NS),
+                 K.Frames(*sensor_buffer(), *actuator_buffer(), timespec()),
+                 K.Rings(fbuf=np.zeros((1, K.N_FCOLS)), ibuf=np.zeros((1, K.N_ICOLS), np.int64),
+                         ctl=np.zeros(K.N_CTL, np.int64)))
 
 
 def emulator_main(args: argparse.Namespace) -> int:

@@ -38,7 +38,7 @@ __all__ = ["RunSpec", "RunOutcome", "run_one", "run_experiment", "summarise", "p
 
 EXPERIMENTS = ("ramp", "step")
 MODES = ("passive", "active")
-TRANSPORTS = ("inproc", "ipc", "tcp")
+TRANSPORTS = ("inproc", "ipc", "tcp", "cosim")
 
 #: the paper's values (section 5, Table 2)
 PAPER = {"F_x_p_N": 3325.0, "F_x_a_N": 3950.0, "ratio": 1.19, "buckling_direction_deg": 16.0,
@@ -105,6 +105,8 @@ class RunSpec:
     seed: int | None = None
     duration_s: float | None = None  # None: the experiment's own
     F_end_N: float | None = None  # ramp end; None: F_x_max of the plant parameters
+    u_limit_V: float | None = None  # controller output limit, V; None: the artifact's meta u_limit_V
+    record: bool = True  # cosim only: False runs without an HDF5 file (campaign cases that need no recording)
 
     @property
     def name(self) -> str:
@@ -126,6 +128,12 @@ class RunOutcome:
     wall_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
     linear_check: list[dict] | None = None
+    run_data: Any = None  #: the rows in memory (hil.recording.RunData) when the run was not recorded to a file
+
+    @property
+    def source(self):
+        """What the metrics read: the rows in memory, else the recording's path."""
+        return self.run_data if self.run_data is not None else self.path
 
 
 def _beamctl_version() -> str:
@@ -188,6 +196,9 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
                          f"got {spec.experiment!r}, {spec.mode!r}, {spec.transport!r}")
     config = load_plant_config(spec.plant_params)
     ctrl, ctrl_attrs = _controller(spec)
+    if spec.u_limit_V is not None:
+        ctrl.lims[2] = _checked_u_limit(spec.u_limit_V)
+        ctrl_attrs["u_limit_V"] = float(spec.u_limit_V)
     spec.out.mkdir(parents=True, exist_ok=True)
     profile = _profile_spec(spec, config.model.F_x_max)
     ramp = spec.experiment == "ramp"
@@ -197,6 +208,11 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
     attrs = {"experiment": spec.experiment, "configuration": spec.mode, "transport": spec.transport,
              "beamctl_version": _beamctl_version(), "created_utc": datetime.now(timezone.utc).isoformat(),
              "q_stop_mm": q_stop, "sat_hold_s": sat_hold, **ctrl_attrs}
+    if spec.transport == "cosim":
+        if spec.realtime:
+            raise ValueError("run: --transport cosim is a simulation (as fast as it goes); --realtime needs "
+                             "inproc, ipc or tcp")
+        return _run_cosim(spec, config, ctrl, profile, attrs, q_stop, sat_hold, progress)
     cfg = LoopConfig(impl="compiled", wait=WaitStrategy.BLOCK, lock_memory=False,
                      fifo_priority=50 if spec.realtime else None, recv_timeout_ms=20)
     ctx = zmq.Context()
@@ -275,6 +291,49 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
             os.rmdir(tmpdir)
     outcome = RunOutcome(spec=spec, path=spec.h5, emulator=emu_info, loop=loop.stats.snapshot(),
                          wall_s=time.monotonic() - t0)
+    if spec.mode == "active":
+        outcome.linear_check = linear_check(spec, config)
+    return outcome
+
+
+def _checked_u_limit(u_limit_V: float) -> float:
+    if not (isinstance(u_limit_V, (int, float)) and math.isfinite(u_limit_V) and u_limit_V > 0):
+        raise ValueError(f"run: u_limit_V: expected a finite number > 0 V, got {u_limit_V!r}")
+    return float(u_limit_V)
+
+
+def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: float, sat_hold: float,
+               progress) -> RunOutcome:
+    """One run as an in-process co-simulation (hil.cosim), recorded in the same HDF5 layout."""
+    import dataclasses
+
+    from hil.cosim import cosimulate
+    from hil.emulator import Emulator
+    from hil.profiles import parse_profile
+    from hil.recording import MemoryRecorder, RunRecorder
+
+    if spec.seed is not None:
+        config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=spec.seed))
+    t0 = time.monotonic()
+    emu = Emulator(config, parse_profile(profile))
+    attrs = {**attrs, **emu.describe(), "emulator_mode": "cosim", "endpoint": "none (in-process co-simulation)"}
+    rec = RunRecorder(spec.h5, attrs) if spec.record else MemoryRecorder(attrs)
+    res = None
+    try:
+        res = cosimulate(emu, ctrl, duration_s=spec.duration_s, q_stop_mm=q_stop, sat_hold_s=sat_hold, recorder=rec,
+                         progress=progress)
+    finally:
+        if rec is not None:
+            results: dict[str, Any] = {"complete": res is not None and res.reason != "stopped",
+                                       "stop_reason": "interrupted" if res is None or res.reason == "stopped"
+                                       else res.reason}
+            if res is not None:
+                results.update({"counters": res.counters, "wall_time_s": res.wall_s})
+            rec.close(results)
+    loop = {"cycles": res.rows, "misses": 0, "dropped": 0, "malformed": 0, "saturated": None, "fx_clamped": None,
+            "lat_p50_us": None, "lat_p99_us": None, "comp_p50_us": None}
+    outcome = RunOutcome(spec=spec, path=spec.h5, emulator=res.to_dict(), loop=loop, wall_s=time.monotonic() - t0,
+                         run_data=None if spec.record else rec.run_data())
     if spec.mode == "active":
         outcome.linear_check = linear_check(spec, config)
     return outcome
@@ -370,11 +429,18 @@ def _window(run, lo: float, hi: float) -> np.ndarray:
     return (t >= lo) & (t <= hi)
 
 
-def ramp_metrics(path: Path) -> dict[str, Any]:
-    """Load at the stop of a ramp run, why it stopped, and the deflection direction there."""
-    from hil.recording import read_run
+def _run(source):
+    from hil.recording import RunData, read_run
 
-    run = read_run(path)
+    return source if isinstance(source, RunData) else read_run(source)
+
+
+def ramp_metrics(source) -> dict[str, Any]:
+    """Load at the stop of a ramp run, why it stopped, and the deflection direction there.
+
+    ``source``: a recording's path or a :class:`hil.recording.RunData`.
+    """
+    run = _run(source)
     n = run.n_rows
     if n == 0:
         return {"F_x_stop_N": None, "stop_reason": run.attrs.get("stop_reason", "unknown")}
@@ -390,11 +456,9 @@ def ramp_metrics(path: Path) -> dict[str, Any]:
             "saturated_fraction": float(np.mean(run["flags"] & 3 != 0))}
 
 
-def step_metrics(path: Path) -> dict[str, Any]:
-    """Table 2 values of a step run: [before, peak, after] of q_1,y in mm."""
-    from hil.recording import read_run
-
-    run = read_run(path)
+def step_metrics(source) -> dict[str, Any]:
+    """Table 2 values of a step run: [before, peak, after] of q_1,y in mm (``source`` as :func:`ramp_metrics`)."""
+    run = _run(source)
     qy = run["q_mm"][:, 0].astype(float)
     b = _window(run, *TABLE2_BEFORE_S)
     pk = _window(run, *TABLE2_PEAK_S)
@@ -413,7 +477,7 @@ def summarise(outcomes: list[RunOutcome]) -> dict[str, Any]:
     s: dict[str, Any] = {"paper": PAPER, "runs": {}}
     by = {(o.spec.experiment, o.spec.mode): o for o in outcomes}
     for o in outcomes:
-        o.metrics = ramp_metrics(o.path) if o.spec.experiment == "ramp" else step_metrics(o.path)
+        o.metrics = ramp_metrics(o.source) if o.spec.experiment == "ramp" else step_metrics(o.source)
         s["runs"][o.spec.name] = {"file": str(o.path), "wall_s": o.wall_s, "emulator": o.emulator,
                                   "loop": {k: o.loop.get(k) for k in ("cycles", "misses", "dropped", "malformed",
                                                                      "saturated", "fx_clamped", "lat_p50_us",

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from hil import _kernel as K
 
-__all__ = ["RunRecorder", "RunData", "read_run", "FORMAT", "FORMAT_VERSION", "DATASETS", "RecordingError"]
+__all__ = ["RunRecorder", "MemoryRecorder", "RunData", "read_run", "FORMAT", "FORMAT_VERSION", "DATASETS", "RecordingError"]
 
 FORMAT = "beamctl-hil-run"
 FORMAT_VERSION = 1
@@ -127,11 +127,52 @@ class RunRecorder:
             f.attrs["n_rows"] = self.rows
 
 
+class MemoryRecorder:
+    """The :class:`RunRecorder` interface kept in memory (no file): rows in the datasets' dtypes.
+
+    For runs whose metrics are wanted but not their recording (campaign cases); :meth:`run_data`
+    gives the same :class:`RunData` a file would.
+    """
+
+    def __init__(self, attrs: dict[str, Any]) -> None:
+        self.attrs = dict(attrs)
+        self._parts: dict[str, list[NDArray]] = {name: [] for name in DATASETS}
+        self.rows = 0
+
+    def append(self, fbuf: NDArray[np.float64], ibuf: NDArray[np.int64]) -> None:
+        """Append rows given as ring-buffer slices (float columns, int columns)."""
+        if fbuf.shape[0] == 0:
+            return
+        for name, (dt, cols, _, _) in DATASETS.items():
+            if cols[0] == "i":
+                v = ibuf[:, cols[1]].astype(dt)
+            elif len(cols) == 2:
+                v = fbuf[:, list(cols)].astype(dt)
+            else:
+                v = fbuf[:, cols[0]].copy()
+            self._parts[name].append(v)
+        self.rows += fbuf.shape[0]
+
+    def close(self, results: dict[str, Any]) -> None:
+        """Add the result attributes (as :meth:`RunRecorder.close`)."""
+        self.attrs.update(results)
+        self.attrs["n_rows"] = self.rows
+
+    def run_data(self) -> "RunData":
+        """The rows and attributes as a :class:`RunData` (``path`` None)."""
+        data = {}
+        for name, (dt, cols, _, _) in DATASETS.items():
+            parts = self._parts[name]
+            shape = (0,) if len(cols) != 2 or cols[0] == "i" else (0, 2)
+            data[name] = np.concatenate(parts) if parts else np.zeros(shape, dt)
+        return RunData(path=None, data=data, attrs=json.loads(json.dumps(self.attrs, default=str)))
+
+
 @dataclass
 class RunData:
     """A recording read back: ``data[name]`` arrays, ``attrs`` (JSON attributes decoded)."""
 
-    path: Path
+    path: Path | None  #: None for a run kept in memory (:class:`MemoryRecorder`)
     data: dict[str, NDArray]
     attrs: dict[str, Any]
 

@@ -75,6 +75,10 @@ class PlantParams:
     seed: int = _p(0, "", 0, 2**63 - 1, integer=True, doc="seed of the measurement noise")
     min_substeps: int = _p(8, "", 1, 100_000, integer=True,
                            doc="minimum RK4 sub-steps per sample (more are taken if the fastest pole needs them)")
+    omega_3_scale: float = _p(1.0, "", 0.25, 4.0,
+                              doc="scale of the third bending mode's frequency at F_x_m, through its modal mass "
+                                  "(stiffness, static response and calibration unchanged; damping ratio kept): a "
+                                  "robustness axis for the spillover mode the one-mode design model lacks")
 
     def __post_init__(self) -> None:
         _validate_fields(self, "plant.")
@@ -82,6 +86,18 @@ class PlantParams:
     def to_dict(self) -> dict[str, float | int]:
         return dataclasses.asdict(self)
 
+
+#: model keys a plant file may not set: the emulator does not apply them (they shape the design model or
+#: the synthesis only); each with what to use instead
+UNAPPLIED_MODEL_KEYS = {
+    "design_modes": "it shapes the design model only",
+    "design_model_fit": "it shapes the design model only",
+    "pade_order": "the emulator applies the delay itself (delay_samples); the Pade order is the design model's",
+    "F_x_min": "the ramp starts at 337 N (hil.profiles) and the truth plant has no load range",
+    "V_p_limit_V": "the stack limit of the emulator is plant.V_p_limit_V (the [plant] table)",
+}
+#: the emulator's delay range, samples: at least the ZOH's half sample, at most what its delay line holds
+DELAY_SAMPLES_RANGE = (0.5, 8.5)
 
 #: N, the rig's maximum axial load (paper section 2): the emulated plant's F_x_max, where the ramp
 #: ends. The design model's default upper vertex is lower (4300 N, docs/synthesis.md).
@@ -102,6 +118,13 @@ class PlantConfig:
     plant: PlantParams = dataclasses.field(default_factory=PlantParams)
     source: str = "defaults"
 
+    def __post_init__(self) -> None:
+        lo, hi = DELAY_SAMPLES_RANGE
+        d = self.model.delay_samples
+        if not lo <= d <= hi:
+            raise ParameterError(f"parameter 'delay_samples' in plant parameters: expected a number in [{lo}, {hi}] "
+                                 f"samples (the emulator's delay line), got {d!r}")
+
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "dict") -> "PlantConfig":
         """Build from a parsed TOML mapping; unknown keys and tables raise :class:`ParameterError`."""
@@ -111,6 +134,9 @@ class PlantConfig:
         if unknown:
             raise ParameterError(f"unknown table(s) {unknown} in plant parameters; accepted tables: ['plant'] "
                                  f"(model parameters are top-level keys)")
+        for key in sorted(set(flat) & set(UNAPPLIED_MODEL_KEYS)):
+            raise ParameterError(f"parameter {key!r} in plant parameters: the emulator does not apply it "
+                                 f"({UNAPPLIED_MODEL_KEYS[key]}); remove it from the plant file")
         return cls(model=_rig_model(**flat),
                    plant=_from_mapping(PlantParams, tables.get("plant", {}), "plant."), source=source)
 
@@ -211,11 +237,25 @@ class TruthModel:
         rho = max(float(np.max(np.abs(np.linalg.eigvals(self.continuous_matrix(F))))) for F in (0.0, self.params.F_x_max))
         return max(self.plant.min_substeps, int(math.ceil(rho * T / RK4_OMEGA_H_MAX)))
 
+    def delay(self) -> tuple[int, int, float]:
+        """The emulator's delay ``(m, j, d_eff)``: ``delay_samples`` d quantised to 1/N sample (N RK4 sub-steps).
+
+        The output computed from sensor frame k acts from ``t_k + (d - 0.5) T``, held for one sample
+        (the ZOH adds the other half sample): ``d - 0.5 = m + j / N`` with m whole samples and j
+        sub-steps; ``d_eff = 0.5 + m + j / N`` is the delay the emulator applies (recorded as
+        ``effective_delay_samples``). The default 1.5 is m = 1, j = 0 exactly.
+        """
+        nsub = self.substeps()
+        steps = int(round((self.params.delay_samples - 0.5) * nsub))
+        m, j = divmod(steps, nsub)
+        return m, j, 0.5 + steps / nsub
+
     def frequency_response_u_to_y(self, F_x: float, f_hz: NDArray) -> NDArray[np.complex128]:
         """Linear u -> y response of one plane at load F_x (N), frequencies in Hz (V/V, no voltage limit).
 
         Real-time output u -> G_rf -> G_pa -> beam (all modes, residual flexibility) -> G_sg, and the
-        emulator's effective delay of 1.5 samples as exp(-1.5 s T) (sampled at t_k, u_k held from t_k+1).
+        emulator's effective delay (:meth:`delay`, 1.5 samples by default) as exp(-d s T) (sampled at
+        t_k, u_k held from t_k + (d - 0.5) T).
         """
         p = self.params
         w = 2 * np.pi * np.asarray(f_hz, float)
@@ -223,7 +263,7 @@ class TruthModel:
         Kb = self.K_e_m - F_x * self.K_g_m
         beam = np.array([self.c_strain @ np.linalg.solve(-wi * wi * np.eye(self.n_modes) + 1j * wi * self.D_m + Kb,
                                                          self.b_u) for wi in w]) + self.r_u
-        return sg * beam * p.G_pa * rf * np.exp(-1.5j * w / p.f_s)
+        return sg * beam * p.G_pa * rf * np.exp(-1j * self.delay()[2] * w / p.f_s)
 
     def static_gains(self, F_x: float) -> tuple[float, float]:
         """Static response per N mm of disturbance moment at load F_x (N), u = 0.
@@ -266,6 +306,24 @@ def build_truth_model(config: PlantConfig | None = None) -> TruthModel:
                              f"(the plane has {fe.n_dof} DOFs with n_elements = {p.n_elements}), got {n}")
     omega, phi = _mass_normalised_modes(fe, p.F_x_m, n)
     K_e_m = phi.T @ fe.K_e @ phi
+    K_g_m = phi.T @ fe.K_g @ phi
+    D_m = phi.T @ fe.D_zeta @ phi
+    b_u, b_d = phi.T @ fe.B_u0[:, 0], phi.T @ fe.B_d0[:, 0]
+    s3 = config.plant.omega_3_scale
+    if s3 != 1.0:
+        # the third mode's modal mass becomes 1/s3^2: its equation is multiplied by s3^2, so at F_x_m
+        # (K_e_m - F_x_m K_g_m = diag(omega^2)) omega_3 becomes s3 omega_3 exactly, while the stiffness and
+        # so the static response (and the calibration) stay as they are. The damping is the symmetric
+        # T D T, T_33 = s3^-1/2, times the new inverse mass: the damping ratio of the mode is kept.
+        r = np.ones(n)
+        r[2] = s3 * s3
+        t = np.ones(n)
+        t[2] = 1.0 / math.sqrt(s3)
+        K_e_m, K_g_m = r[:, None] * K_e_m, r[:, None] * K_g_m
+        D_m = r[:, None] * (t[:, None] * D_m * t[None, :])
+        b_u, b_d = r * b_u, r * b_d
+        omega = omega.copy()
+        omega[2] *= s3
     r_u, r_d = residual_flexibility(fe, phi)  # of the truncated modes
     if n == fe.n_dof:
         r_u = r_d = 0.0  # the full model has no truncated modes (the difference above is round-off)
@@ -273,8 +331,8 @@ def build_truth_model(config: PlantConfig | None = None) -> TruthModel:
     # only C_y,m (q from strains, eq. 53) is used, which the FE fit keeps: take the plain projection
     design = build_modal_model(p.replace(design_model_fit=0), fe)
     return TruthModel(
-        config=config, n_modes=n, omega_m=omega, K_e_m=K_e_m, K_g_m=phi.T @ fe.K_g @ phi,
-        D_m=phi.T @ fe.D_zeta @ phi, b_u=phi.T @ fe.B_u0[:, 0], b_d=phi.T @ fe.B_d0[:, 0],
+        config=config, n_modes=n, omega_m=omega, K_e_m=K_e_m, K_g_m=K_g_m,
+        D_m=D_m, b_u=b_u, b_d=b_d,
         c_strain=(fe.C_y0 @ phi)[0], c_mid=phi[fe.dof_v(fe.sensor_node)].copy(),
         r_u=float(r_u), r_d=float(r_d), rf=reconstruction_filter(p), sg=strain_amplifier_filter(p).scaled(p.G_sg),
         C_y_m=design.C_y_m, fe_critical_load_N=float(1.0 / np.max(w2_cr)), phi=phi)

@@ -10,8 +10,12 @@ from scipy.integrate import solve_ivp
 from hil.emulator import Emulator, plane_system
 
 
-def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: float = 1e-13):
+def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: float = 1e-13,
+                  delay_shift_s: float | None = None):
     """Integrate the continuous truth plant sample by sample with DOP853.
+
+    ``delay_shift_s`` None: u_seq[k] held over [t_k, t_k+1). A number s: u_seq[k] acts over
+    [t_k + s, t_k+1 + s) (0 before t_0 + s), the delay line of the emulator written out directly.
 
     Independent of the emulator's discretisation: F_x(t) is the profile evaluated at every time the
     solver asks (not linear within a sample), d(t) = (M_0 + e F_x(t)) direction, and the stack
@@ -48,6 +52,17 @@ def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: f
         for k, u in enumerate(u_seq[:, p]):
             y[k, p] = m.sg.C[0] @ z[nrf + 2 * n:]
             q[k, p] = m.c_mid @ z[nrf:nrf + n]
-            sol = solve_ivp(rhs, (k * T, (k + 1) * T), z, method="DOP853", rtol=rtol, atol=atol, args=(float(u),))
-            z = sol.y[:, -1]
+            if delay_shift_s is None:
+                pieces = [(k * T, (k + 1) * T, float(u))]
+            else:  # the output acting at t: u_seq[i] for t_i + s <= t < t_i+1 + s
+                i_sw = k * T + (delay_shift_s % T)  # in [t_k, t_k+1): the switch time inside this sample
+                i_b = int(round((i_sw - delay_shift_s) / T))  # the output acting after the switch
+
+                def out(i: int) -> float:
+                    return float(u_seq[i, p]) if 0 <= i < len(u_seq) else 0.0
+
+                pieces = [(k * T, i_sw, out(i_b - 1)), (i_sw, (k + 1) * T, out(i_b))]
+            for t_a, t_b, uu in pieces:
+                if t_b > t_a:
+                    z = solve_ivp(rhs, (t_a, t_b), z, method="DOP853", rtol=rtol, atol=atol, args=(uu,)).y[:, -1]
     return y, q

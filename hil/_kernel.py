@@ -69,9 +69,10 @@ D_STATUS, D_RTT, D_COMP = range(3)
 DELAY_ROWS = 16
 
 #: the exact path is used while the stack voltage stays below this fraction of the limit at every stage
-#: node of the sample (2N+1 nodes, 12.5 us apart at N = 8; one dot product each). The filter output is
-#: band-limited to ~2.2 kHz: between nodes 1/36 of that period apart a sinusoid of amplitude A rises at
-#: most A (1 - cos(pi/36)) = 0.004 A above the larger node value, inside the remaining 1 %
+#: node of the sample (2N+1 nodes, 11.1 us apart at N = 9; one dot product each). The filter output is
+#: band-limited to ~2.2 kHz: between nodes 1/41 of that period apart a sinusoid of amplitude A rises at
+#: most A (1 - cos(pi/41)) = 0.003 A above the larger node value (measured with random bang-bang
+#: outputs: at most 0.55 %), inside the remaining 1 %
 LIMIT_MARGIN = 0.99
 
 #: the exact path's dot products may be reassociated and fused (vectorised): round-off only, the same in
@@ -86,7 +87,7 @@ class PlantModel(NamedTuple):
     :func:`hil.emulator.pack_model`; units mm, N, s, t, V. Per plane the state is
     ``Z[p] = [x_rf (n_rf), eta (n), eta' (n), x_sg (n_sg)]``."""
 
-    K_e_m: NDArray  #: (n, n) modal elastic stiffness, N/mm per t (mass-normalised)
+    K_e_m: NDArray  #: (n, n) modal elastic stiffness per unit modal mass (mass-normalised at omega_3_scale = 1)
     K_g_m: NDArray  #: (n, n) modal geometric stiffness per N of axial load
     D_m: NDArray  #: (n, n) modal damping
     b_u: NDArray  #: (n,) modal force per V at the stack
@@ -466,7 +467,7 @@ def voltage_now(pm, Z, u, p):  # pragma: no cover - compiled
 
 # ------------------------------------------------------------------------- one sample, shared by the loops
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _sense(pm, prof, Z, k, fr):  # pragma: no cover - compiled
     """Sample k at t_k: the load, the load cell, y (noise drawn in this order: F, y, z), q; returns (F0, F1).
 
@@ -497,7 +498,7 @@ def _line_rows(pm, k):  # pragma: no cover - compiled
     return (k - m - 1) & mask, (k - m) & mask
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _push(ps, k, u0, u1, status, rtt, comp):  # pragma: no cover - compiled
     """Store the controller output computed from sensor frame k in the delay line."""
     r = k & (DELAY_ROWS - 1)
@@ -508,28 +509,31 @@ def _push(ps, k, u0, u1, status, rtt, comp):  # pragma: no cover - compiled
     ps.info_line[r, D_COMP] = comp
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _actuate(pm, ps, k, F0, F1, fr, ir):  # pragma: no cover - compiled
     """Integrate [t_k, t_k+1) with the delayed outputs; fills the row's u, V_p and int columns; returns flags."""
     ra, rb = _line_rows(pm, k)
     ua = ps.u_line[ra]
     ub = ps.u_line[rb]
-    first = ua if pm.delay_substep > 0 else ub
+    # the row records the output in force at t_k (u_a when the switch is inside the sample), with that
+    # frame's status and timings: each frame is recorded on exactly one row
+    rf = ra if pm.delay_substep > 0 else rb
+    first = ps.u_line[rf]
     for p in range(2):
         fr[C_U0 + p] = first[p]
         fr[C_VP0 + p] = voltage_now(pm, ps.Z, first, p)
     flags = 0
-    status = ps.info_line[rb, D_STATUS]
+    status = ps.info_line[rf, D_STATUS]
     if status & _SATURATED_BIT:
         flags |= FLAG_CTRL_SAT
     flags |= advance(pm, ps.Z, ua, ub, F0, F1, ps.work, False)
     ir[I_STATUS] = status
-    ir[I_RTT] = ps.info_line[rb, D_RTT]
-    ir[I_COMP] = ps.info_line[rb, D_COMP]
+    ir[I_RTT] = ps.info_line[rf, D_RTT]
+    ir[I_COMP] = ps.info_line[rf, D_COMP]
     return flags
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stop_reason(run, fr, flags, ctl):  # pragma: no cover - compiled
     """The experiment's stop conditions on a recorded row; R_RUNNING to go on."""
     if run.q_stop_mm > 0.0 and np.sqrt(fr[C_Q0] ** 2 + fr[C_Q1] ** 2) > run.q_stop_mm:
@@ -575,7 +579,29 @@ def simulate(pm, Z, prof, u_seq, k0, force_rk4, delayed, y_out, q_out, F_out):  
         advance(pm, Z, ua, ub, F0, F1, work, force_rk4)
 
 
-@njit(cache=True, nogil=True)
+def _rt_core_step_sha256() -> str:
+    """sha256 of the rt_core sources the co-simulation compiles in (the step and its status constants)."""
+    import hashlib
+    from pathlib import Path
+
+    import rt_core
+
+    h = hashlib.sha256()
+    for name in ("kernel.py", "status.py"):
+        h.update((Path(rt_core.__file__).with_name(name)).read_bytes())
+    return h.hexdigest()
+
+
+#: the rt_core step this file's cached co-simulation loop was written against. numba's disk cache
+#: watches only this file: were rt_core/kernel.py edited, a cached cosim_loop would keep the old step
+#: beside an up-to-date lock-step loop. So the loop is cached only while those sources hash to this
+#: value; otherwise it is compiled per process (correct, ~6 s). tests/test_hil_cosim.py fails when the
+#: pin is stale; updating it edits this file, which invalidates the cache.
+RT_CORE_STEP_SHA256 = "738e86bb085477aca00467d9b9c28c368382b666445e36644dea818e3c9d532b"
+COSIM_CACHED = _rt_core_step_sha256() == RT_CORE_STEP_SHA256
+
+
+@njit(nogil=True, cache=COSIM_CACHED)
 def cosim_loop(pm, ps, prof, run, ctrl, k0, k1, rings):  # pragma: no cover - compiled
     """In-process co-simulation of samples k0..k1-1: the truth plant and the rt_core step, no sockets.
 

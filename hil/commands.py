@@ -251,3 +251,6 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     _add_calibrate(sub)
     _add_run(sub)
     _add_demo(sub)
+    from hil.campaign.command import add_subcommand as _add_campaign
+
+    _add_campaign(sub)

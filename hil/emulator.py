@@ -121,14 +121,17 @@ def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float 
     the part of Gu due to a u held over the last ``late_fraction`` of the sample (the delay line's
     u_b; 1.0: all of Gu).
     """
-    nz = plane_system(model, 0.0)[0].shape[0]
-    M = np.zeros((len(F_x), nz + 3, nz + 3))
-    for i, F in enumerate(F_x):
-        A, Bu, Bd = plane_system(model, float(F))
-        M[i, :nz, :nz] = A
-        M[i, :nz, nz] = Bu
-        M[i, :nz, nz + 1] = Bd
-        M[i, nz + 1, nz + 2] = 1.0 / T  # d' = (d(T) - d(0)) / T carried by the last state
+    A0, Bu, Bd = plane_system(model, 0.0)
+    nz = A0.shape[0]
+    nrf, n = model.rf.n, model.n_modes
+    F = np.asarray(F_x, float)
+    M = np.zeros((len(F), nz + 3, nz + 3))
+    M[:, :nz, :nz] = A0
+    # the one block that depends on the load, written as plane_system writes it (same round-off)
+    M[:, nrf + n:nrf + 2 * n, nrf:nrf + n] = -(model.K_e_m[None] - F[:, None, None] * model.K_g_m[None])
+    M[:, :nz, nz] = Bu
+    M[:, :nz, nz + 1] = Bd
+    M[:, nz + 1, nz + 2] = 1.0 / T  # d' = (d(T) - d(0)) / T carried by the last state
     ex = scipy.linalg.expm(M * T)
     Gu = ex[:, :nz, nz]
     Gu_late = Gu if late_fraction == 1.0 else scipy.linalg.expm(M[:, :nz + 1, :nz + 1] * (late_fraction * T))[:, :nz, nz]
@@ -159,21 +162,26 @@ def _node_voltage_forms(E: NDArray, G: NDArray, C_rf: NDArray, D_rf: float, G_pa
 
 
 def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
-               F_table_max_N: float | None = None) -> K.PlantModel:
+               F_table_max_N: float | None = None, F_table_min_N: float = 0.0) -> K.PlantModel:
     """The named bundle the compiled kernel reads (:class:`hil._kernel.PlantModel`).
 
-    The exact discretisation is tabulated every ``F_TABLE_STEP_N`` from 0 to ``F_table_max_N``
-    (default 1.2 F_x,max of the parameters); loads outside the table use the RK4 path. The delay is
-    the model's (:meth:`hil.truth.TruthModel.delay`).
+    The exact discretisation is tabulated every ``F_TABLE_STEP_N`` from ``F_table_min_N`` (rounded
+    down to the step: the nodes are those of the full table, so the values are too) to
+    ``F_table_max_N`` (default 1.2 F_x,max of the parameters); loads outside the table use the RK4
+    path. The delay is the model's (:meth:`hil.truth.TruthModel.delay`).
     """
     p, pl = model.params, model.plant
     T = 1.0 / p.f_s
     nsub = model.substeps()
     m_whole, j_sub, _ = model.delay()
+    if m_whole + 2 > K.DELAY_ROWS:  # the line must hold u_k-m-1 .. u_k (hil.truth.DELAY_SAMPLES_RANGE keeps it so)
+        raise ValueError(f"pack_model: a delay of {m_whole} whole samples needs a delay line of {m_whole + 2} rows, "
+                         f"the kernel has {K.DELAY_ROWS}")
     E, G = _stage_matrices(model.rf.A, model.rf.B, T, nsub)
     th = math.radians(calib.direction_deg)
     F_hi = 1.2 * p.F_x_max if F_table_max_N is None else F_table_max_N
-    Fgrid = np.arange(0.0, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
+    F_lo = max(0.0, math.floor(F_table_min_N / F_TABLE_STEP_N)) * F_TABLE_STEP_N
+    Fgrid = np.arange(F_lo, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
     Phi, Gu, Ga, Gb, Gu_late = _discretise(model, Fgrid, T, late_fraction=1.0 - j_sub / nsub)
     Gu_early = np.zeros_like(Gu) if j_sub == 0 else Gu - Gu_late
     V_z, V_a, V_b, V_z_left, V_a_left = _node_voltage_forms(E, G, model.rf.C[0], float(model.rf.D[0, 0]),
@@ -231,14 +239,19 @@ class Emulator:
         The load profile; default: constant 337 N.
     noise
         False switches the measurement noise off (tests against a reference solver).
+    F_table_N
+        ``(lo, hi)`` loads (N) of the exact discretisation's table (default 0 to 1.2 F_x,max); loads
+        outside it take the RK4 path. A co-simulation that knows its profile's range tabulates that.
     """
 
-    def __init__(self, config: PlantConfig | None = None, profile: LoadProfile | None = None, noise: bool = True) -> None:
+    def __init__(self, config: PlantConfig | None = None, profile: LoadProfile | None = None, noise: bool = True,
+                 F_table_N: tuple[float, float] | None = None) -> None:
         self.config = config or load_plant_config()
         self.model = build_truth_model(self.config)
         self.calibration = calibrate(self.model)
         self.profile = profile or parse_profile(None)
-        self.pm = pack_model(self.model, self.calibration, noise=noise)
+        lo, hi = (0.0, None) if F_table_N is None else F_table_N
+        self.pm = pack_model(self.model, self.calibration, noise=noise, F_table_max_N=hi, F_table_min_N=lo)
         self.ctl = np.zeros(K.N_CTL, np.int64)
         self.f_s = self.model.params.f_s
 
@@ -291,7 +304,8 @@ class Emulator:
 
         if realtime and self.pm.delay_whole < 1:
             raise ValueError(f"emulator: real time needs delay_samples >= 1.5 (the answer to frame k can only act "
-                             f"from sample k+1), got {self.model.params.delay_samples}; use lock-step")
+                             f"from sample k+1), got {self.model.params.delay_samples} (effective "
+                             f"{self.model.delay()[2]:.4g}); use lock-step")
         fbuf = np.zeros((RING_ROWS, K.N_FCOLS))
         ibuf = np.zeros((RING_ROWS, K.N_ICOLS), np.int64)
         ps = new_state(self.pm, self.initial_state())

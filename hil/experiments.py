@@ -107,6 +107,8 @@ class RunSpec:
     F_end_N: float | None = None  # ramp end; None: F_x_max of the plant parameters
     u_limit_V: float | None = None  # controller output limit, V; None: the artifact's meta u_limit_V
     record: bool = True  # cosim only: False runs without an HDF5 file (campaign cases that need no recording)
+    profile: str | None = None  # experiment "profile": a hil.profiles spec (constant:F0, a CSV path, ...)
+    linear_check: bool = True  # active runs: the closed-loop spectral radius at LINEAR_CHECK_LOADS_N
 
     @property
     def name(self) -> str:
@@ -146,6 +148,8 @@ def _beamctl_version() -> str:
 
 
 def _profile_spec(spec: RunSpec, F_x_max: float) -> str:
+    if spec.experiment == "profile":
+        return str(spec.profile)
     if spec.experiment == "ramp":
         return f"ramp:337:20:{spec.F_end_N if spec.F_end_N is not None else F_x_max}"
     return "step"
@@ -173,8 +177,11 @@ def _controller(spec: RunSpec):
                                             "u_limit_V": float(art.meta.get("u_limit_V", 10.0))}
 
 
-def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> RunOutcome:
+def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None, config=None) -> RunOutcome:
     """Carry out one run; the recording is at ``spec.h5``.
+
+    ``config``: a :class:`hil.truth.PlantConfig` to use instead of ``spec.plant_params`` (cosim only:
+    the other transports hand the emulator process a file).
 
     Raises
     ------
@@ -191,10 +198,14 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
     from rt_core.loop import ControllerLoop, LoopConfig
     from rt_core.status import WaitStrategy
 
-    if spec.experiment not in EXPERIMENTS or spec.mode not in MODES or spec.transport not in TRANSPORTS:
-        raise ValueError(f"run: expected experiment in {EXPERIMENTS}, mode in {MODES}, transport in {TRANSPORTS}; "
-                         f"got {spec.experiment!r}, {spec.mode!r}, {spec.transport!r}")
-    config = load_plant_config(spec.plant_params)
+    known = EXPERIMENTS + (("profile",) if spec.profile is not None else ())
+    if spec.experiment not in known or spec.mode not in MODES or spec.transport not in TRANSPORTS:
+        raise ValueError(f"run: expected experiment in {EXPERIMENTS} (or 'profile' with a profile spec), mode in "
+                         f"{MODES}, transport in {TRANSPORTS}; got {spec.experiment!r}, {spec.mode!r}, "
+                         f"{spec.transport!r}")
+    if config is not None and spec.transport != "cosim":
+        raise ValueError("run: a PlantConfig object is for --transport cosim; the emulator process takes a file")
+    config = load_plant_config(spec.plant_params) if config is None else config
     ctrl, ctrl_attrs = _controller(spec)
     if spec.u_limit_V is not None:
         ctrl.lims[2] = _checked_u_limit(spec.u_limit_V)
@@ -202,7 +213,7 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
     spec.out.mkdir(parents=True, exist_ok=True)
     profile = _profile_spec(spec, config.model.F_x_max)
     ramp = spec.experiment == "ramp"
-    q_stop = Q_STOP_MM if ramp else 0.0
+    q_stop = Q_STOP_MM if spec.experiment != "step" else 0.0  # the rig's admissible deformation
     sat_hold = SAT_HOLD_S if ramp else 0.0
     mode = "realtime" if spec.realtime else "lockstep"
     attrs = {"experiment": spec.experiment, "configuration": spec.mode, "transport": spec.transport,
@@ -291,9 +302,23 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None) -> Ru
             os.rmdir(tmpdir)
     outcome = RunOutcome(spec=spec, path=spec.h5, emulator=emu_info, loop=loop.stats.snapshot(),
                          wall_s=time.monotonic() - t0)
-    if spec.mode == "active":
+    if spec.mode == "active" and spec.linear_check:
         outcome.linear_check = linear_check(spec, config)
     return outcome
+
+
+#: margin of the co-simulation's exact-discretisation table around the profile's loads, N (the true load,
+#: not the noisy reading, selects the table entry)
+TABLE_MARGIN_N = 100.0
+
+
+def _table_range(profile, duration_s: float | None) -> tuple[float, float]:
+    """The loads the profile visits (sampled every 1 ms over the run) with a margin: what the table needs."""
+    dur = profile.duration_s if duration_s is None else duration_s
+    if not math.isfinite(dur):
+        dur = 1.0
+    F = profile.evaluate(np.linspace(0.0, dur, max(2, int(dur * 1000) + 1)))
+    return max(0.0, float(F.min()) - TABLE_MARGIN_N), float(F.max()) + TABLE_MARGIN_N
 
 
 def _checked_u_limit(u_limit_V: float) -> float:
@@ -315,7 +340,8 @@ def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: f
     if spec.seed is not None:
         config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=spec.seed))
     t0 = time.monotonic()
-    emu = Emulator(config, parse_profile(profile))
+    prof = parse_profile(profile, F_end_N=config.model.F_x_max)
+    emu = Emulator(config, prof, F_table_N=_table_range(prof, spec.duration_s))
     attrs = {**attrs, **emu.describe(), "emulator_mode": "cosim", "endpoint": "none (in-process co-simulation)"}
     rec = RunRecorder(spec.h5, attrs) if spec.record else MemoryRecorder(attrs)
     res = None
@@ -334,7 +360,7 @@ def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: f
             "lat_p50_us": None, "lat_p99_us": None, "comp_p50_us": None}
     outcome = RunOutcome(spec=spec, path=spec.h5, emulator=res.to_dict(), loop=loop, wall_s=time.monotonic() - t0,
                          run_data=None if spec.record else rec.run_data())
-    if spec.mode == "active":
+    if spec.mode == "active" and spec.linear_check:
         outcome.linear_check = linear_check(spec, config)
     return outcome
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,7 +140,9 @@ class PlantConfig:
                    plant=_from_mapping(PlantParams, tables.get("plant", {}), "plant."), source=source)
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = self.model.to_dict()
+        """The plant file's content (loadable with :meth:`from_dict`): the model keys the emulator applies
+        and the ``[plant]`` table."""
+        out: dict[str, Any] = {k: v for k, v in self.model.to_dict().items() if k not in UNAPPLIED_MODEL_KEYS}
         out["plant"] = self.plant.to_dict()
         return out
 
@@ -159,16 +160,10 @@ def load_plant_config(path: str | Path | None = None) -> PlantConfig:
     """
     if path is None:
         return PlantConfig()
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"cannot read plant parameter file {str(p)!r}: {exc.strerror or exc}") from exc
-    source = str(p)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"plant parameter file {source!r} is not valid TOML: {exc}") from exc
+    from synthesis.params import read_toml
+
+    source = str(path)
+    data = read_toml(path, "plant parameter file")
     return PlantConfig.from_dict(data, source=source)
 
 
@@ -177,7 +172,9 @@ class TruthModel:
     """Matrices of one plane of the truth plant (both planes are identical), mm, N, s, t, V.
 
     Per plane the integrated state is ``x = [eta (n), eta' (n), x_sg (n_sg)]`` with the
-    mass-normalised modal coordinates ``eta``; the reconstruction filter's state ``x_rf (n_rf)`` is
+    mass-normalised modal coordinates ``eta`` (with ``plant.omega_3_scale`` != 1 the third one's modal mass is
+    1 / scale^2, so its rows of the matrices are scaled and K_e_m, K_g_m are not symmetric); the reconstruction
+    filter's state ``x_rf (n_rf)`` is
     propagated exactly (it is linear and driven by the held u). With ``V_p`` the limited stack voltage::
 
         eta'' = -(K_e_m - F_x K_g_m) eta - D_m eta' + b_u V_p + b_d d

@@ -39,6 +39,7 @@ __all__ = [
     "declare",
     "validate_fields",
     "from_mapping",
+    "read_toml",
 ]
 
 #: N/s, the default bound on |dF_x/dt| of the synthesis (``SynthesisOptions.load_rate_N_per_s``): the
@@ -319,13 +320,17 @@ def load_params(path: str | Path | None = None) -> DesignParams:
     """
     if path is None:
         return DesignParams()
+    return DesignParams.from_dict(read_toml(path, "parameter file"))
+
+
+def read_toml(path: str | Path, what: str, error: type[ParameterError] = ParameterError) -> dict[str, Any]:
+    """Read and parse a TOML file; ``error`` (naming ``what`` and the path) when it cannot be read or parsed."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ParameterError(f"cannot read parameter file {str(p)!r}: {exc.strerror or exc}") from exc
+        raise error(f"cannot read {what} {str(p)!r}: {exc.strerror or exc}") from exc
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"parameter file {str(p)!r} is not valid TOML: {exc}") from exc
-    return DesignParams.from_dict(data)
+        raise error(f"{what} {str(p)!r} is not valid TOML: {exc}") from exc

@@ -140,6 +140,15 @@ def test_cosim_gives_the_rows_of_a_lockstep_zeromq_run_bit_for_bit(tmp_path, tra
     assert np.max(np.abs(b["u_V"])) > 0.0  # the controller acted
 
 
+def test_the_cached_cosim_loop_is_pinned_to_the_current_rt_core_step():
+    import hil._kernel as K
+
+    assert K._rt_core_step_sha256() == K.RT_CORE_STEP_SHA256, (
+        "rt_core/kernel.py or rt_core/status.py changed: set RT_CORE_STEP_SHA256 in hil/_kernel.py to "
+        f"{K._rt_core_step_sha256()!r} (editing that file invalidates numba's cache of cosim_loop)")
+    assert K.COSIM_CACHED
+
+
 def test_cosim_refuses_an_endless_run_and_a_controller_of_another_rate():
     from hil.cosim import cosimulate
     from rt_core.controller import Controller

@@ -79,6 +79,12 @@ LIMIT_MARGIN = 0.99
 #: every loop that calls it. Never 'nnan'/'ninf'.
 _FASTMATH = {"reassoc", "contract"}
 
+# _nrt=False on the per-sample functions: numba's flag (internal, in every release since 0.4x) that
+# compiles a function without reference counting. They allocate nothing and only borrow arrays their
+# caller owns, so there is nothing to count, and NRT would otherwise increment and decrement every
+# array of the bundles (PlantModel has 27) with atomic operations on every call: measured 90 -> 24 ns
+# for eval_profile alone, 5.4 -> 2.9 us per co-simulated sample with the shipped controller.
+
 _SATURATED_BIT = 0x04  # rt_core.status.StepStatus.SATURATED (not imported: an IntEnum is not a numba constant)
 
 
@@ -193,7 +199,7 @@ class Frames(NamedTuple):
     ts: NDArray
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def eval_profile(code, par, tt, tF, t):  # pragma: no cover - compiled
     """F_x(t) in N: code 0 constant, 1 ramp, 2 step, 3 table (see hil.profiles)."""
     if code == 0:
@@ -226,12 +232,12 @@ def eval_profile(code, par, tt, tF, t):  # pragma: no cover - compiled
     return tF[lo] + w * (tF[hi] - tF[lo])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def _load(prof, t):  # pragma: no cover - compiled
     return eval_profile(prof.code, prof.par, prof.t_s, prof.F_N, t)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def _deriv(pm, x, F, Vp, d, out):  # pragma: no cover - compiled
     """d/dt of [eta, eta', x_sg] at load F (N), stack voltage Vp (V) and moment d (N mm)."""
     n = pm.b_u.shape[0]
@@ -252,7 +258,7 @@ def _deriv(pm, x, F, Vp, d, out):  # pragma: no cover - compiled
         out[2 * n + i] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def _node_voltage(V_z, V_a, V_b, z, ua, ub, i):  # pragma: no cover - compiled
     """Unlimited stack voltage (V) at stage node i of the sample from the filter state z at its start."""
     v = V_a[i] * ua + V_b[i] * ub
@@ -261,7 +267,7 @@ def _node_voltage(V_z, V_a, V_b, z, ua, ub, i):  # pragma: no cover - compiled
     return v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def _limit(v, lim):  # pragma: no cover - compiled
     if v > lim:
         return lim, 1
@@ -270,7 +276,7 @@ def _limit(v, lim):  # pragma: no cover - compiled
     return v, 0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _advance_rk4(pm, Z, p, ua, ub, F0, F1, d0, d1, work):  # pragma: no cover - compiled
     """One sample of plane p with the stack voltage limited at every RK4 stage time; returns 1 if limited."""
     n_nodes = pm.E_nodes.shape[0]
@@ -349,7 +355,7 @@ def _advance_rk4(pm, Z, p, ua, ub, F0, F1, d0, d1, work):  # pragma: no cover - 
     return lim
 
 
-@njit(cache=True, fastmath=_FASTMATH)
+@njit(cache=True, fastmath=_FASTMATH, _nrt=False)
 def advance(pm, Z, ua, ub, F0, F1, work, force_rk4):  # pragma: no cover - compiled
     """Advance both planes over one sample; returns the limit flags (FLAG_SAT_Y | FLAG_SAT_Z).
 
@@ -441,7 +447,7 @@ def advance(pm, Z, ua, ub, F0, F1, work, force_rk4):  # pragma: no cover - compi
     return flags
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def outputs(pm, Z, p):  # pragma: no cover - compiled
     """(y in V, true mid-span deflection in mm) of plane p at the current state."""
     nrf = pm.C_rf.shape[0]
@@ -455,7 +461,7 @@ def outputs(pm, Z, p):  # pragma: no cover - compiled
     return y, q
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def voltage_now(pm, Z, u, p):  # pragma: no cover - compiled
     """Stack voltage of plane p (V, limited) at the start of a sample with u (2,) (V) acting."""
     v = pm.D_rf * u[p]
@@ -467,7 +473,7 @@ def voltage_now(pm, Z, u, p):  # pragma: no cover - compiled
 
 # ------------------------------------------------------------------------- one sample, shared by the loops
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _sense(pm, prof, Z, k, fr):  # pragma: no cover - compiled
     """Sample k at t_k: the load, the load cell, y (noise drawn in this order: F, y, z), q; returns (F0, F1).
 
@@ -490,7 +496,7 @@ def _sense(pm, prof, Z, k, fr):  # pragma: no cover - compiled
     return F0, F1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def _line_rows(pm, k):  # pragma: no cover - compiled
     """Delay-line rows of u_a (= u_{k-m-1}) and u_b (= u_{k-m}) for sample k."""
     mask = DELAY_ROWS - 1
@@ -498,7 +504,7 @@ def _line_rows(pm, k):  # pragma: no cover - compiled
     return (k - m - 1) & mask, (k - m) & mask
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _push(ps, k, u0, u1, status, rtt, comp):  # pragma: no cover - compiled
     """Store the controller output computed from sensor frame k in the delay line."""
     r = k & (DELAY_ROWS - 1)
@@ -509,7 +515,7 @@ def _push(ps, k, u0, u1, status, rtt, comp):  # pragma: no cover - compiled
     ps.info_line[r, D_COMP] = comp
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _actuate(pm, ps, k, F0, F1, fr, ir):  # pragma: no cover - compiled
     """Integrate [t_k, t_k+1) with the delayed outputs; fills the row's u, V_p and int columns; returns flags."""
     ra, rb = _line_rows(pm, k)
@@ -533,7 +539,7 @@ def _actuate(pm, ps, k, F0, F1, fr, ir):  # pragma: no cover - compiled
     return flags
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _stop_reason(run, fr, flags, ctl):  # pragma: no cover - compiled
     """The experiment's stop conditions on a recorded row; R_RUNNING to go on."""
     if run.q_stop_mm > 0.0 and np.sqrt(fr[C_Q0] ** 2 + fr[C_Q1] ** 2) > run.q_stop_mm:
@@ -601,7 +607,7 @@ RT_CORE_STEP_SHA256 = "738e86bb085477aca00467d9b9c28c368382b666445e36644dea818e3
 COSIM_CACHED = _rt_core_step_sha256() == RT_CORE_STEP_SHA256
 
 
-@njit(nogil=True, cache=COSIM_CACHED)
+@njit(nogil=True, cache=COSIM_CACHED, _nrt=False)
 def cosim_loop(pm, ps, prof, run, ctrl, k0, k1, rings):  # pragma: no cover - compiled
     """In-process co-simulation of samples k0..k1-1: the truth plant and the rt_core step, no sockets.
 

@@ -222,6 +222,11 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from hil.cli import CLIError
+
+    if args.transport == "cosim" and args.realtime:
+        raise CLIError("--transport cosim is a simulation (it runs as fast as it can); --realtime needs --transport "
+                       "inproc, ipc or tcp")
     modes = ["passive", "active"] if args.mode == "both" else [args.mode]
     _check_controller(args, modes)
     out = _out_dir(args, f"-{args.experiment}")

@@ -160,3 +160,20 @@ def test_cosim_refuses_an_endless_run_and_a_controller_of_another_rate():
     fast = dataclasses.replace(PlantConfig(), model=PlantConfig().model.replace(f_s=10000.0))
     with pytest.raises(ValueError, match=r"Ts = 0.0001 s.*got Ts = 0.0002 s"):
         cosimulate(Emulator(fast, profile=constant_profile(1000.0)), ctrl, duration_s=0.01)
+
+
+def test_beamctl_run_with_the_cosim_transport(tmp_path):
+    import json
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", "step", "--mode", "active", "--transport", "cosim",
+                        "--duration", "0.4", "--out", str(tmp_path), "--json"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    run = s["runs"]["step_active"]
+    assert run["emulator"]["reason"] == "duration" and run["emulator"]["rows"] == 2000
+    assert run["emulator"]["realtime_factor"] > 0 and read_run(run["file"]).attrs["emulator_mode"] == "cosim"
+    bad = subprocess.run([sys.executable, "-m", "hil.cli", "run", "step", "--transport", "cosim", "--realtime"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--transport cosim is a simulation" in bad.stderr and "Traceback" not in bad.stderr

@@ -59,7 +59,8 @@ def test_smoke_run_writes_sane_json(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     res = json.loads(out.read_text())
     positive = ["step.compiled.p50_us", "step.numpy.p50_us", "step.ratio_numpy_over_compiled", "step.order",
-                "paced.cycles", "paced.p999_us", "paced.rate_hz"]
+                "paced.cycles", "paced.p999_us", "paced.rate_hz", "cosim.realtime_factor",
+                "cosim.lockstep_ipc_realtime_factor", "cosim.ratio_cosim_over_lockstep", "cosim.us_per_sample.p50"]
     for t in ("inproc", "ipc", "tcp"):
         for loop in ("compiled", "python"):
             positive += [f"roundtrip.{t}.{loop}.p50_us", f"roundtrip.{t}.{loop}.p999_us"]
@@ -75,3 +76,6 @@ def test_smoke_run_writes_sane_json(tmp_path):
     assert _get(res, "paced.misses") >= 0 and 0.0 <= _get(res, "paced.miss_rate") <= 1.0
     assert _get(res, "step.allocation.allocations_per_step") == 0  # nothing allocated in the step
     assert _get(res, "paced.png").endswith(".png") and (tmp_path / "bench_paced.png").stat().st_size > 0
+    # both ramps ran side by side, the co-simulation twice (smoke mode: 1 s of it, 0.3 s lock-step)
+    assert [r["rows"] for r in _get(res, "cosim.cosim_runs")] == [5000, 5000]
+    assert _get(res, "cosim.lockstep_ipc.rows") == 1500

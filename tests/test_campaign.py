@@ -56,6 +56,20 @@ def _toml(grid: str = "", base: str = 'experiment = "step"\nduration_s = 0.6\n',
      r"normal needs mean, std; missing std"),
     (_toml("") + '[monte_carlo]\nn = 0\n[monte_carlo.parameters]\n"plant.Theta" = { dist = "normal", mean = 1, '
                  'std = 1 }\n', r"monte_carlo.n: expected an integer in \[1, "),
+    (_toml('"plant.n_modes" = [4, 200]\n'), r"plant.n_modes = 200 exceeds the 70 DOFs of a plane"),
+    (_toml('"plant.f_s" = [4000.0]\n'), r"controller 'default' runs at Ts = 0.0002 s, the plant samples at 1/f_s = 0.00025 s"),
+    (_toml('"plant.seed" = [1, 2]\n', extra='noise_seeds = "per_case"\n'), r"plant.seed: per-case noise seeds replace it"),
+    (_toml("").replace('name = "t"', 'name = "lab/run 1"'), r"campaign.name: expected letters, digits.*got 'lab/run 1'"),
+    (_toml("", base='experiment = "step"\nplant_params = 5\n'), r"base.plant_params: expected a path"),
+    (_toml("", base='experiment = "step"\nduration_s = 1e5\n'), r"base.duration_s: expected a finite number in \[0.001, 1000\]"),
+    (_toml('stack_limit_V = [60.0]\n') + '[monte_carlo]\nn = 2\n[monte_carlo.parameters]\n'
+     '"plant.V_p_limit_V" = { dist = "uniform", low = 80, high = 90 }\n', r"stack_limit_V sets u_limit_V and plant.V_p_limit_V"),
+    (_toml("") + '[monte_carlo]\nn = 2\n[monte_carlo.parameters]\n"plant.n_modes" = { dist = "uniform", low = 3, '
+                 'high = 6 }\n', r"'plant.n_modes' is an integer parameter"),
+    (_toml("") + '[monte_carlo]\n[monte_carlo.parameters]\n"plant.Theta" = { dist = "uniform", low = 1, high = 2 }\n',
+     r"monte_carlo.n: expected the number of samples.*got nothing"),
+    (_toml("") + '[monte_carlo]\nn = 2\n[monte_carlo.parameters]\n"plant.Theta" = { dist = "uniform", low = -1e308, '
+                 'high = 1e308 }\n', r"low: expected a finite number in \[-1e\+12, 1e\+12\]"),
     # a normal wide enough to draw negative damping ratios: refused before anything runs, naming the case
     (_toml("") + '[monte_carlo]\nn = 50\n[monte_carlo.parameters]\n"plant.zeta_1" = { dist = "normal", mean = 1.0, '
                  'std = 2.0, relative = true }\n',
@@ -90,6 +104,35 @@ def test_expansion_is_the_product_with_recorded_seeds_and_stable_ids(tmp_path):
     assert [c["params"] for c in other] != [c["params"] for c in cases]
 
 
+def test_a_bad_csv_profile_is_refused_when_the_spec_is_read(tmp_path):
+    (tmp_path / "p.csv").write_text("t_s,F_x_N\n0,337\n1,1000\n0.5,2\n")
+    with pytest.raises(CampaignError, match=r"base.experiment: .*line 4: expected t > 1.0 s"):
+        _spec(tmp_path, _toml("", base='experiment = "p.csv"\n'))
+
+
+def test_unquoted_dotted_names_are_the_quoted_ones(tmp_path):
+    a = _spec(tmp_path, _toml('plant.zeta_3 = [0.005, 0.01]\n'), "a.toml")
+    b = _spec(tmp_path, _toml('"plant.zeta_3" = [0.005, 0.01]\n'), "b.toml")
+    assert a.grid == b.grid == {"plant.zeta_3": [0.005, 0.01]}
+
+
+def test_ids_and_draws_do_not_depend_on_the_position_of_a_case(tmp_path):
+    mc = ('[monte_carlo]\nn = {n}\n[monte_carlo.parameters]\n'
+          '"plant.Theta" = {{ dist = "uniform", low = 0.9, high = 1.1, relative = true }}\n'
+          '"plant.zeta_1" = {{ dist = "loguniform", low = 0.5, high = 2.0, relative = true }}\n')
+    small = _spec(tmp_path, _toml("stack_limit_V = [60.0, 70.0]\n") + mc.format(n=3), "s.toml").cases()
+    more = _spec(tmp_path, _toml("stack_limit_V = [55.0, 60.0, 70.0]\n") + mc.format(n=5), "m.toml").cases()
+    by_id = {c["id"]: c for c in more}
+    for c in small:  # a grid value added in front and n raised: every case of the smaller spec is still there
+        assert c["id"] in by_id and by_id[c["id"]]["params"] == c["params"] and by_id[c["id"]]["seed"] == c["seed"]
+    # the plant file's content is part of a case's identity: a changed file is a new case
+    (tmp_path / "plant.toml").write_text("[plant]\nnoise_y_V = 0.001\n")
+    one = _spec(tmp_path, _toml("", base='experiment = "step"\nplant_params = "plant.toml"\n'), "p1.toml").cases()
+    (tmp_path / "plant.toml").write_text("[plant]\nnoise_y_V = 0.05\n")
+    two = _spec(tmp_path, _toml("", base='experiment = "step"\nplant_params = "plant.toml"\n'), "p2.toml").cases()
+    assert one[0]["id"] != two[0]["id"]
+
+
 def test_shipped_example_specs_parse():
     root = Path(__file__).parents[1] / "examples" / "campaigns"
     stack = load_spec(root / "stack_limit.toml")
@@ -100,12 +143,11 @@ def test_shipped_example_specs_parse():
 
 def test_one_case_in_process_gives_the_run_summary_metrics(tmp_path):
     from hil.campaign.case import run_case
-    from hil.campaign.runner import _controllers
 
     spec = parse_spec({"campaign": {"name": "one"}, "base": {"experiment": "step"},
                        "grid": {"plant.delay_samples": [2.0]}})
     case = spec.cases()[0]
-    row = run_case(case, {"controllers": _controllers(spec), "plant_text": None})
+    row = run_case(case, spec.assets())
     assert row["status"] == "done", row.get("traceback")
     assert row["rows"] == 12500 and len(row["table2"]) == 3 and row["stable"] in (True, False)
     assert abs(row["effective_delay_samples"] - 2.0) <= 0.5 / 8 and row["spectral_radius"] > 0
@@ -165,8 +207,8 @@ def _small(tmp_path: Path, n_grid: int = 4):
 def test_separate_scheduler_gives_the_localcluster_table_failed_cases_are_kept_and_a_rerun_skips(tmp_path, dask_cluster):
     from hil.campaign.runner import run_campaign
 
-    # 200 modes is more than a plane's 70 DOFs: the truth model refuses it in the worker (a case that raises)
-    spec = _spec(tmp_path, _toml('stack_limit_V = [60.0, 80.0]\n"plant.n_modes" = [4, 200]\n',
+    # a modal basis at 4000 N is above the FE critical load (3831 N): the truth model refuses it in the worker
+    spec = _spec(tmp_path, _toml('stack_limit_V = [60.0, 80.0]\n"plant.F_x_m" = [2500.0, 4000.0]\n',
                                  extra='noise_seeds = "per_case"\n'), "small.toml")
     remote = run_campaign(spec, tmp_path / "remote", scheduler=dask_cluster)
     local = run_campaign(spec, tmp_path / "local", workers=2)
@@ -174,7 +216,7 @@ def test_separate_scheduler_gives_the_localcluster_table_failed_cases_are_kept_a
     assert _comparable(remote["rows"]) == _comparable(local["rows"])
     assert remote["scheduler"] == dask_cluster and local["scheduler"].startswith("LocalCluster")
     failed = [r for r in remote["rows"] if r["status"] == "failed"]
-    assert {r["plant.n_modes"] for r in failed} == {200} and all("plant.n_modes" in r["error"] for r in failed)
+    assert {r["plant.F_x_m"] for r in failed} == {4000.0} and all("F_x_m" in r["error"] for r in failed)
     # the table is one line of pandas away (CSV), the same rows
     import csv
 

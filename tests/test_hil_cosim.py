@@ -45,7 +45,7 @@ def _rel(a: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(a - ref)) / np.max(np.abs(ref)))
 
 
-@pytest.mark.parametrize("delay", [1.0, 1.5, 2.25])
+@pytest.mark.parametrize("delay", [1.0, 2.25])  # 1.5 (no switch) against DOP853: tests/test_hil_emulator.py
 @pytest.mark.parametrize("amp, tol", [(0.5, TOL_DELAY_EXACT_REL), (4.0, TOL_DELAY_RK4_REL)])
 def test_delay_line_matches_a_reference_with_the_output_shifted(delay, amp, tol):
     cfg = PlantConfig(model=PlantConfig().model.replace(delay_samples=delay))
@@ -115,7 +115,7 @@ def test_realtime_emulation_refuses_a_delay_below_one_and_a_half_samples():
 
 
 @pytest.mark.parametrize("transport, plant", [
-    ("ipc", ""),  # the shipped plant, the emulator in its own process
+    ("inproc", ""),  # the shipped plant (the emulator in its own process over ipc: tests/test_hil_runs.py)
     ("inproc", "delay_samples = 1.0\n[plant]\nV_p_limit_V = 4.0\n"),  # the answer acts within its sample; limit hit
     ("inproc", "delay_samples = 2.25\n[plant]\nseed = 7\n"),  # a whole sample more and a switch at 3/4
 ])
@@ -124,7 +124,7 @@ def test_cosim_gives_the_rows_of_a_lockstep_zeromq_run_bit_for_bit(tmp_path, tra
     runs = {}
     for tr in (transport, "cosim"):
         spec = RunSpec(experiment="step", mode="active", out=tmp_path / tr, transport=tr, plant_params=params,
-                       duration_s=0.6)
+                       duration_s=0.6, linear_check=False)
         out = run_one(spec)
         assert out.emulator["reason"] == "duration"
         runs[tr] = read_run(out.path)

@@ -41,18 +41,22 @@ def shipped_path(name: str) -> Path:
     return Path(rt_core.__file__).with_name("data") / SHIPPED[name]
 
 
-def _artifact_file(data: bytes) -> str:
-    """The artifact's bytes as a file of this process (ControllerArtifact.load reads a path), cached."""
+def _artifact_file(data: bytes, suffix: str = ".npz") -> str:
+    """Bytes as a file of this process (ControllerArtifact.load and the CSV profile read a path), cached by content."""
     import hashlib
 
-    key = hashlib.sha256(data).hexdigest()
+    key = hashlib.sha256(data).hexdigest() + suffix
     path = _ARTIFACT_FILES.get(key)
     if path is None or not os.path.exists(path):
-        fd, path = tempfile.mkstemp(prefix="beamctl-campaign-", suffix=".npz")
+        fd, path = tempfile.mkstemp(prefix="beamctl-campaign-", suffix=suffix)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         _ARTIFACT_FILES[key] = path
     return path
+
+
+def _text_file(text: str, suffix: str) -> str:
+    return _artifact_file(text.encode("utf-8"), suffix)
 
 
 def plant_config_for(params: dict[str, Any], plant_text: str | None, seed: int | None, source: str = "campaign"):
@@ -85,13 +89,14 @@ def plant_config_for(params: dict[str, Any], plant_text: str | None, seed: int |
     return cfg, (None if u_limit is None else float(u_limit))
 
 
-def _profile(base: dict[str, Any]) -> tuple[str, str | None]:
+def _profile(base: dict[str, Any], profile_text: str | None) -> tuple[str, str | None]:
     exp = base["experiment"]
     if exp in ("ramp", "step"):
         return exp, None
     if exp == "constant":
         return "profile", f"constant:{base['F_x_N']}"
-    return "profile", exp  # a CSV file
+    # a CSV profile: the client's file as text, written here (a remote worker has not got the file)
+    return "profile", _text_file(profile_text or Path(exp).read_text(encoding="utf-8"), ".csv")
 
 
 def _check_loads(run, experiment: str) -> list[float]:
@@ -134,7 +139,7 @@ def _run(case: dict[str, Any], assets: dict[str, Any], out_dir: str | None) -> d
     mode = params.get("mode", base["mode"])
     ctrl_name = params.get("controller", base["controller"])
     cfg, u_limit = plant_config_for(params, assets.get("plant_text"), case["seed"])
-    experiment, profile = _profile(base)
+    experiment, profile = _profile(base, assets.get("profile_text"))
     art_path = _artifact_file(assets["controllers"][ctrl_name]) if mode == "active" else None
     record = out_dir is not None
     out = Path(out_dir) / case["id"] if record else Path(tempfile.gettempdir())
@@ -148,8 +153,9 @@ def _run(case: dict[str, Any], assets: dict[str, Any], out_dir: str | None) -> d
                            "stop_reason": o.emulator.get("reason"), "misses": int(o.loop.get("misses") or 0),
                            "M_0_Nmm": run.attrs["calibration"]["M_0_Nmm"], "e_mm": run.attrs["calibration"]["e_mm"],
                            "effective_delay_samples": run.attrs["effective_delay_samples"],
-                           "u_limit_V": u_limit if u_limit is not None else run.attrs.get("u_limit_V"),
-                           "V_p_limit_V": cfg.plant.V_p_limit_V}
+                           "noise_seed": cfg.plant.seed,
+                           "u_limit_applied_V": u_limit if u_limit is not None else run.attrs.get("u_limit_V"),
+                           "V_p_limit_applied_V": cfg.plant.V_p_limit_V}
     if record:
         res["recording"] = str(o.path)
     Vp = np.abs(run["V_p_V"]).max() if run.n_rows else 0.0

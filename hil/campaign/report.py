@@ -87,15 +87,18 @@ def summarise(spec: CampaignSpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
     for g, rs in sorted(groups.items(), key=lambda kv: _order(kv[0])):
         entry: dict[str, Any] = {**dict(zip(axes, g)), "cases": len(rs),
                                  "stable_fraction": sum(bool(r.get("stable")) for r in rs) / len(rs)}
-        vals = [_value(r, key) for r in rs]
+        gkey = main_metric(spec, dict(zip(axes, g)).get("mode"))[0]  # mode may be an axis: its own metric
+        if gkey != key:
+            entry["metric"] = gkey
+        vals = [_value(r, gkey) for r in rs]
         if spec.monte_carlo_n:
-            entry[key] = _pcts(vals)
+            entry[gkey] = _pcts(vals)
             if spec.experiment == "step":
                 for i, name in enumerate(("before", "peak", "after")):
                     entry[f"table2_{name}_mm"] = _pcts([r["table2"][i] for r in rs if r.get("table2")])
             entry["V_p_peak_V"] = _pcts([r.get("V_p_peak_V") for r in rs])
         else:
-            entry[key] = vals[0] if len(vals) == 1 else _pcts(vals)
+            entry[gkey] = vals[0] if len(vals) == 1 else _pcts(vals)
             for extra in ("stop_reason", "V_p_peak_V", "spectral_radius", "table2"):
                 if extra in rs[0]:
                     entry[extra] = rs[0][extra]

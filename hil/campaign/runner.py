@@ -21,7 +21,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from hil.campaign.case import SHIPPED, run_case, shipped_path
+from hil.campaign.case import SHIPPED, run_case, shipped_path  # noqa: F401 (SHIPPED: provenance)
 from hil.campaign.spec import CampaignSpec
 from hil.campaign.store import CampaignStore
 
@@ -38,15 +38,6 @@ TASK_RETRIES = 2
 
 class CampaignResult(dict):
     """The campaign's summary: ``cases``, ``done``, ``failed``, ``skipped``, ``seconds``, ``table``, ``rows``, ..."""
-
-
-def _controllers(spec: CampaignSpec) -> dict[str, bytes]:
-    names = {spec.controller} | set(spec.grid.get("controller", []))
-    out = {}
-    for n in sorted(names):
-        path = shipped_path(n) if n in SHIPPED else Path(n)
-        out[n] = path.read_bytes()
-    return out
 
 
 def _provenance(spec: CampaignSpec, controllers: dict[str, bytes], scheduler: str) -> dict[str, Any]:
@@ -71,17 +62,31 @@ def _provenance(spec: CampaignSpec, controllers: dict[str, bytes], scheduler: st
             if spec.plant_params else None}
 
 
+def _append_provenance(store: CampaignStore, entry: dict[str, Any]) -> None:
+    """provenance.json holds one entry per run into the folder (a resumed table mixes runs)."""
+    p = store.out / "provenance.json"
+    runs: list[dict[str, Any]] = []
+    if p.exists():
+        try:
+            old = json.loads(p.read_text(encoding="utf-8"))
+            runs = old.get("runs", []) if isinstance(old, dict) else []
+        except (OSError, ValueError):
+            runs = []
+    runs.append(entry)
+    store.write_text("provenance.json", json.dumps({"runs": runs}, indent=1))
+
+
 def _client(scheduler: str | None, workers: int | None):
     from distributed import Client, LocalCluster
 
     if scheduler:
         try:
             return Client(scheduler, timeout=CONNECT_TIMEOUT_S), None, scheduler
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise ConnectionError(f"--scheduler {scheduler!r}: expected a reachable Dask scheduler "
                                   f"(tcp://HOST:PORT), could not connect within {CONNECT_TIMEOUT_S:g} s: {exc}") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+    cluster = LocalCluster(  # noqa: the caller closes itn_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR, env=SINGLE_THREAD_BLAS)
     return Client(cluster), cluster, f"LocalCluster({n} workers)"
 
@@ -125,9 +130,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, scheduler: str | None =
         dest = store.out / "spec.toml"
         if dest.resolve() != spec.source.resolve():
             shutil.copyfile(spec.source, dest)
-    controllers = _controllers(spec)
-    assets = {"controllers": controllers,
-              "plant_text": spec.plant_params.read_text(encoding="utf-8") if spec.plant_params else None}
+    assets = spec.assets()
+    controllers = assets["controllers"]
     rec_dir = str((store.out / "recordings").resolve()) if spec.record else None
     rows: dict[str, dict[str, Any]] = {c["id"]: previous[c["id"]] for c in cases if c["id"] in previous}
     counts = {"done": 0, "failed": 0, "total": len(todo)}
@@ -139,8 +143,9 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, scheduler: str | None =
     try:
         if todo:
             client, cluster, sched_name = _client(scheduler, workers)
-            store.write_text("provenance.json", json.dumps(_provenance(spec, controllers, sched_name), indent=1))
-            assets_f = client.scatter(assets, broadcast=True)
+            _append_provenance(store, _provenance(spec, controllers, sched_name))
+            # a list: the scattered key is a hash of the content, so two campaigns on one cluster keep theirs
+            assets_f = client.scatter([assets], broadcast=True)[0]
             token = uuid.uuid4().hex[:8]
             futures = {client.submit(run_case, c, assets_f, rec_dir, key=f"beamctl-case-{c['id']}-{token}",
                                      pure=False, retries=TASK_RETRIES): c for c in todo}
@@ -152,8 +157,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, scheduler: str | None =
                     except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after the retries
                         row = {"id": c["id"], "index": c["index"], **c["params"], "seed": c["seed"],
                                "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
-                    store.write_case(row)
                     rows[row["id"]] = row
+                    store.write_case(row)
                     counts["done" if row["status"] == "done" else "failed"] += 1
                     if on_row is not None:
                         on_row(row, counts)
@@ -162,21 +167,22 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, scheduler: str | None =
                 client.cancel(list(futures))
                 raise
     finally:
-        if client is not None:
-            try:
-                client.close(timeout=10)
-            except Exception:  # noqa: BLE001 - shutting down after an interrupt
-                pass
-        if cluster is not None:
-            try:
-                cluster.close(timeout=10)
-            except Exception:  # noqa: BLE001
-                pass
-        current = [rows[c["id"]] for c in cases if c["id"] in rows]
+        # the table first (a second Ctrl-C during the shutdown below must not cost it), from what is stored
+        stored = store.finished()
+        current = [stored[c["id"]] for c in cases if c["id"] in stored]
         table = store.write_table(current, list(spec.grid) + sorted(spec.distributions))
+        marker = store.out / "interrupted.json"
         if interrupted:
             store.write_text("interrupted.json", json.dumps({"at_utc": datetime.now(timezone.utc).isoformat(),
                                                              "stored": len(current), "cases": len(cases)}))
+        elif marker.exists():
+            marker.unlink()
+        for closable in (client, cluster):
+            if closable is not None:
+                try:
+                    closable.close(timeout=10)
+                except BaseException:  # noqa: BLE001 - shutting down; a second Ctrl-C here loses nothing
+                    pass
     res = CampaignResult(cases=len(cases), done=sum(1 for r in current if r.get("status") == "done"),
                          failed=sum(1 for r in current if r.get("status") != "done"), skipped=skipped,
                          ran=len(todo), seconds=time.monotonic() - t0, table=str(table), out=str(store.out),

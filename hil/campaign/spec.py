@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,9 @@ RUNTIME_NAMES = ("u_limit_V", "stack_limit_V", "controller", "mode")
 MAX_CASES = 100_000
 #: the shipped artifacts by their campaign names
 SHIPPED_CONTROLLERS = ("default", "quadratic")
+#: longest simulated run of a case, s (every row is kept in memory until the case ends: ~75 bytes a
+#: sample, 1000 s = 375 MB; the paper's ramp is 233 s at most)
+MAX_DURATION_S = 1000.0
 
 
 class CampaignError(ParameterError):
@@ -126,41 +130,79 @@ class CampaignSpec:
 
     # -------------------------------------------------------------------------------- expansion
     def cases(self) -> list[dict[str, Any]]:
-        """Every case: ``{"id", "index", "params", "seed", "base"}``, in a deterministic order."""
+        """Every case: ``{"id", "index", "params", "mc_factors", "seed", "base"}``, in a deterministic order.
+
+        The id hashes what decides the case's result: the base run, the contents of the plant file, the
+        CSV profile and the controller artifacts, the case's parameters and its noise seed; not its
+        position. Monte-Carlo sample i draws from its own generator (master seed, i), and a per-case
+        noise seed comes from (master seed, i, the grid point's values): adding a grid value or raising
+        n leaves the other cases, their draws and their ids as they were.
+        """
         axes = list(self.grid.items())
         points: list[dict[str, Any]] = [{}]
         for name, values in axes:
             points = [{**p, name: v} for p in points for v in values]
-        n_mc = self.monte_carlo_n
-        mc_rows: list[dict[str, Any]] = [{}]
-        if n_mc:
-            rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
-            draws = {name: d.sample(rng, n_mc) for name, d in sorted(self.distributions.items())}
-            mc_rows = [{name: float(v[i]) for name, v in draws.items()} for i in range(n_mc)]
-        total = len(points) * len(mc_rows)
-        noise = np.random.SeedSequence([self.seed, 2]).generate_state(max(total, 1), dtype=np.uint32)
-        out = []
+        mc_rows: list[dict[str, float]] = [{}]
+        if self.monte_carlo_n:
+            mc_rows = []
+            for i in range(self.monte_carlo_n):
+                rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1, i]))
+                mc_rows.append({name: float(d.sample(rng, 1)[0]) for name, d in sorted(self.distributions.items())})
         base = self.base()
-        for i, (pt, mc) in enumerate((p, m) for p in points for m in mc_rows):
-            params: dict[str, Any] = dict(pt)
-            factors: dict[str, float] = {}
-            for name, v in mc.items():
-                d = self.distributions[name]
-                if d.relative:
-                    factors[name] = v
-                    params[name] = v * self.base_value(name, params)
-                else:
-                    params[name] = v
-            seed = int(noise[i]) if self.noise_seeds == "per_case" else None
-            key = json.dumps({"base": base, "params": params, "seed": seed}, sort_keys=True, default=str)
-            cid = f"{i:05d}-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
-            out.append({"id": cid, "index": i, "params": params, "mc_factors": factors, "seed": seed, "base": base})
+        inputs = self.fingerprint()
+        out = []
+        for pt in points:
+            pt_hash = int(hashlib.sha256(json.dumps(pt, sort_keys=True).encode()).hexdigest()[:15], 16)
+            for i, mc in enumerate(mc_rows):
+                params: dict[str, Any] = dict(pt)
+                factors: dict[str, float] = {}
+                for name, v in mc.items():
+                    d = self.distributions[name]
+                    if d.relative:
+                        factors[name] = v
+                        params[name] = v * self.base_value(name, params)
+                    else:
+                        params[name] = v
+                seed = None
+                if self.noise_seeds == "per_case":
+                    ss = np.random.SeedSequence([self.seed, 2, i, pt_hash])
+                    seed = int(ss.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))  # 63 bits: plant.seed's range
+                key = json.dumps({"base": {k: v for k, v in base.items() if k != "plant_params"}, "inputs": inputs,
+                                  "params": params, "seed": seed}, sort_keys=True, default=str)
+                out.append({"id": hashlib.sha256(key.encode()).hexdigest()[:12], "index": len(out), "params": params,
+                            "mc_factors": factors, "seed": seed, "base": base})
         return out
 
     def base(self) -> dict[str, Any]:
         return {"experiment": self.experiment, "mode": self.mode, "controller": self.controller,
                 "plant_params": str(self.plant_params) if self.plant_params else None,
                 "duration_s": self.duration_s, "F_x_N": self.F_x_N}
+
+    def controller_names(self) -> list[str]:
+        """The controllers the cases use (shipped names or paths)."""
+        return sorted({self.controller} | set(self.grid.get("controller", [])))
+
+    def controller_bytes(self) -> dict[str, bytes]:
+        """Each used controller artifact's bytes, by its campaign name."""
+        from hil.campaign.case import SHIPPED, shipped_path
+
+        return {n: (shipped_path(n) if n in SHIPPED else Path(n)).read_bytes() for n in self.controller_names()}
+
+    def assets(self) -> dict[str, Any]:
+        """What a worker needs besides the case: artifacts as bytes, the plant file and CSV profile as text."""
+        return {"controllers": self.controller_bytes(),
+                "plant_text": self.plant_params.read_text(encoding="utf-8") if self.plant_params else None,
+                "profile_text": Path(self.experiment).read_text(encoding="utf-8")
+                if self.experiment not in EXPERIMENTS else None}
+
+    def fingerprint(self) -> dict[str, str]:
+        """sha256 of the inputs given as files: plant file, CSV profile, each controller artifact."""
+        a = self.assets()
+        h = {f"controller:{n}": hashlib.sha256(b).hexdigest() for n, b in a["controllers"].items()}
+        for k in ("plant_text", "profile_text"):
+            if a[k] is not None:
+                h[k] = hashlib.sha256(a[k].encode()).hexdigest()
+        return h
 
     def base_value(self, name: str, params: dict[str, Any]) -> float:
         """The value a relative Monte-Carlo factor multiplies: the grid point's, else the base plant's."""
@@ -201,9 +243,15 @@ def _unknown(where: str, got: set[str], accepted: set[str]) -> None:
 
 def _num(where: str, v: Any, lo: float = -math.inf, hi: float = math.inf, integer: bool = False) -> float | int:
     kind = "an integer" if integer else "a finite number"
+    if math.isinf(lo) and math.isinf(hi):
+        where_txt = ""
+    elif math.isinf(hi):
+        where_txt = f" >= {lo:g}"
+    else:
+        where_txt = f" in [{lo:g}, {hi:g}]"
     if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)) \
             or not math.isfinite(v) or not lo <= v <= hi:
-        raise CampaignError(f"{where}: expected {kind} in [{lo}, {hi}], got {v!r}")
+        raise CampaignError(f"{where}: expected {kind}{where_txt}, got {v!r}")
     return v
 
 
@@ -229,9 +277,8 @@ def _check_value(name: str, v: Any, where: str, rel_to: Path | None) -> Any:
             raise CampaignError(f"{where}: expected 'active' or 'passive', got {v!r}")
         return v
     if name in ("u_limit_V", "stack_limit_V"):
-        _num(where, v, 0.0, 1e4)
-        if v <= 0:
-            raise CampaignError(f"{where}: expected a finite number > 0 V, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= 1e4:
+            raise CampaignError(f"{where}: expected a finite number in (0, 10000] V, got {v!r}")
         return float(v)
     meta = plant_keys()[name]
     kind = "an integer" if meta["integer"] else "a finite number"
@@ -284,6 +331,10 @@ def _distribution(name: str, d: Any) -> Distribution:
     if name not in parameter_names() or name in ("controller", "mode"):
         acc = [n for n in parameter_names() if n not in ("controller", "mode")]
         raise CampaignError(f"{where}: unknown or non-numeric parameter {name!r}; accepted: {', '.join(acc)}")
+    meta = plant_keys().get(name)
+    if meta is not None and meta["integer"]:
+        raise CampaignError(f"{where}: {name!r} is an integer parameter; draws are real numbers: give it as a "
+                            f"grid axis")
     if not isinstance(d, dict):
         raise CampaignError(f"{where}: expected a table {{dist = ..., ...}}, got {d!r}")
     _unknown(where, set(d), _DIST_KEYS)
@@ -303,8 +354,11 @@ def _distribution(name: str, d: Any) -> Distribution:
     missing = [k for k in need if k not in d]
     if missing:
         raise CampaignError(f"{where}: {kind} needs {', '.join(need)}; missing {', '.join(missing)}")
-    a = float(_num(f"{where}.{need[0]}", d[need[0]]))
-    b = float(_num(f"{where}.{need[1]}", d[need[1]]))
+    a = float(_num(f"{where}.{need[0]}", d[need[0]], -1e12, 1e12))
+    b = float(_num(f"{where}.{need[1]}", d[need[1]], -1e12, 1e12))
+    if kind == "lognormal" and not (abs(a) <= 700 and b <= 50):
+        raise CampaignError(f"{where}: expected mu in [-700, 700] and sigma <= 50 (exp overflows beyond), "
+                            f"got mu = {a!r}, sigma = {b!r}")
     if kind in ("normal", "lognormal") and b <= 0:
         raise CampaignError(f"{where}.{need[1]}: expected a number > 0, got {b!r}")
     if kind in ("uniform", "loguniform") and not a < b:
@@ -335,13 +389,21 @@ def parse_spec(data: dict[str, Any], source: Path | None = None) -> CampaignSpec
     if not isinstance(exp, str):
         raise CampaignError(f"base.experiment: expected one of {', '.join(EXPERIMENTS)} or a CSV path, got {exp!r}")
     if exp not in EXPERIMENTS:
-        if not exp.endswith(".csv"):
+        if not exp.lower().endswith(".csv"):
             raise CampaignError(f"base.experiment: expected one of {', '.join(EXPERIMENTS)} or a CSV profile path "
                                 f"(.csv), got {exp!r}")
         exp = str(_resolve(exp, rel_to, "base.experiment"))
+        from hil.profiles import ProfileError, table_profile
+
+        try:
+            table_profile(exp)  # a bad row fails here, not in every case
+        except ProfileError as exc:
+            raise CampaignError(f"base.experiment: {exc}") from None
     mode = _check_value("mode", base.get("mode", "active"), "base.mode", rel_to)
     controller = _check_value("controller", base.get("controller", "default"), "base.controller", rel_to)
     plant = base.get("plant_params")
+    if plant is not None and (not isinstance(plant, str) or not plant):
+        raise CampaignError(f"base.plant_params: expected a path to a plant parameter file (TOML), got {plant!r}")
     plant_path = _resolve(plant, rel_to, "base.plant_params") if plant is not None else None
     if plant_path is not None:
         from hil.truth import load_plant_config
@@ -349,7 +411,7 @@ def parse_spec(data: dict[str, Any], source: Path | None = None) -> CampaignSpec
         load_plant_config(plant_path)  # its own errors name its keys
     dur = base.get("duration_s")
     if dur is not None:
-        dur = float(_num("base.duration_s", dur, 1e-3, 1e5))
+        dur = float(_num("base.duration_s", dur, 1e-3, MAX_DURATION_S))
     F_x = base.get("F_x_N")
     if exp == "constant":
         if dur is None:
@@ -361,29 +423,39 @@ def parse_spec(data: dict[str, Any], source: Path | None = None) -> CampaignSpec
     record = camp.get("record", False)
     if not isinstance(record, bool):
         raise CampaignError(f"campaign.record: expected true (an HDF5 file per case) or false, got {record!r}")
-    axes = {name: _axis(name, v, rel_to) for name, v in grid.items()}
-    if "stack_limit_V" in axes and ("u_limit_V" in axes or "plant.V_p_limit_V" in axes):
-        raise CampaignError("grid.stack_limit_V sets u_limit_V and plant.V_p_limit_V; expected it alone, got it "
-                            "together with one of them")
+    axes = {name: _axis(name, v, rel_to) for name, v in _flat_names(grid, "grid").items()}
     n = 0
     dists: dict[str, Distribution] = {}
     if mc:
-        n = int(_num("monte_carlo.n", mc.get("n", 0), 1, MAX_CASES, integer=True))
+        if "n" not in mc:
+            raise CampaignError(f"monte_carlo.n: expected the number of samples, an integer in [1, {MAX_CASES}], "
+                                f"got nothing")
+        n = int(_num("monte_carlo.n", mc["n"], 1, MAX_CASES, integer=True))
         params = mc.get("parameters", {})
         if not isinstance(params, dict) or not params:
             raise CampaignError("monte_carlo.parameters: expected a table of parameters with distributions, "
                                 "got none")
-        dists = {name: _distribution(name, d) for name, d in params.items()}
+        dists = {name: _distribution(name, d) for name, d in _flat_names(params, "monte_carlo.parameters").items()}
         both = sorted(set(dists) & set(axes))
         if both:
             raise CampaignError(f"monte_carlo.parameters: {both} also a grid axis; expected each parameter in one place")
+    varied = set(axes) | set(dists)
+    if "stack_limit_V" in varied and varied & {"u_limit_V", "plant.V_p_limit_V"}:
+        raise CampaignError(f"stack_limit_V sets u_limit_V and plant.V_p_limit_V; expected it alone, got it with "
+                            f"{sorted(varied & {'u_limit_V', 'plant.V_p_limit_V'})}")
     noise_seeds = camp.get("noise_seeds", "per_case" if n else "shared")
     if noise_seeds not in ("shared", "per_case"):
         raise CampaignError(f"campaign.noise_seeds: expected 'shared' or 'per_case', got {noise_seeds!r}")
+    if noise_seeds == "per_case" and "plant.seed" in varied:
+        raise CampaignError("plant.seed: per-case noise seeds replace it; vary it with campaign.noise_seeds = "
+                            "\"shared\"")
     name = camp.get("name", source.stem if source is not None else "campaign")
-    if not isinstance(name, str) or not name:
-        raise CampaignError(f"campaign.name: expected a non-empty string, got {name!r}")
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name) or name.startswith("."):
+        raise CampaignError(f"campaign.name: expected letters, digits, '_', '-' or '.' (it names the output folder "
+                            f"and the figures), got {name!r}")
     desc = camp.get("description", "")
+    if not isinstance(desc, str):
+        raise CampaignError(f"campaign.description: expected a string, got {desc!r}")
     spec = CampaignSpec(name=name, source=source, experiment=exp, mode=mode, controller=controller,
                         plant_params=plant_path, duration_s=dur, F_x_N=F_x, seed=seed, noise_seeds=noise_seeds,
                         record=record, grid=axes, monte_carlo_n=n, distributions=dists, description=str(desc), raw=data)
@@ -392,18 +464,60 @@ def parse_spec(data: dict[str, Any], source: Path | None = None) -> CampaignSpec
         raise CampaignError(f"campaign: {total} cases; at most {MAX_CASES}")
     # every drawn value within its parameter's range (a normal can leave it), and every case's plant a
     # valid one (ranges that depend on each other): refuse now, naming the case
-    from hil.campaign.case import plant_config_for
+    _check_cases(spec, rel_to)
+    return spec
 
-    plant_text = plant_path.read_text(encoding="utf-8") if plant_path is not None else None
+
+def _check_cases(spec: CampaignSpec, rel_to: Path | None) -> None:
+    """Every case runnable as far as can be told without running it: drawn values in range (a normal can
+    leave it), a valid plant (ranges that depend on each other), modes within the FE model's DOFs, the
+    controllers' sample time equal to the plant's 1/f_s. Raises naming the first case that is not."""
+    from hil.campaign.case import plant_config_for
+    from rt_core.artifact import ArtifactError, ControllerArtifact
+    from synthesis.model.fe import build_plane_fe
+
+    plant_text = spec.plant_params.read_text(encoding="utf-8") if spec.plant_params is not None else None
+    Ts: dict[str, float] = {}
+    for n in spec.controller_names():
+        from hil.campaign.case import SHIPPED, shipped_path
+
+        try:
+            Ts[n] = ControllerArtifact.load(shipped_path(n) if n in SHIPPED else n).Ts
+        except (ArtifactError, OSError) as exc:
+            raise CampaignError(f"controller {n!r}: {exc}") from None
+    dofs: dict[int, int] = {}
     for case in spec.cases():
-        for pname in dists:
+        where = f"case {case['index']} ({case['params']})"
+        for pname in spec.distributions:
             _check_value(pname, case["params"][pname], f"monte_carlo.parameters.\"{pname}\" (case {case['index']}, "
                                                         f"drawn value)", rel_to)
         try:
-            plant_config_for(case["params"], plant_text, case["seed"])
+            cfg, _ = plant_config_for(case["params"], plant_text, case["seed"])
         except ParameterError as exc:
-            raise CampaignError(f"case {case['index']} ({case['params']}): {exc}") from None
-    return spec
+            raise CampaignError(f"{where}: {exc}") from None
+        ne = cfg.model.n_elements
+        if ne not in dofs:
+            dofs[ne] = build_plane_fe(cfg.model).n_dof
+        if cfg.plant.n_modes > dofs[ne]:
+            raise CampaignError(f"{where}: plant.n_modes = {cfg.plant.n_modes} exceeds the {dofs[ne]} DOFs of a plane "
+                                f"with n_elements = {ne}")
+        mode = case["params"].get("mode", spec.mode)
+        ctrl = case["params"].get("controller", spec.controller)
+        if mode == "active" and abs(Ts[ctrl] * cfg.model.f_s - 1.0) > 1e-9:
+            raise CampaignError(f"{where}: controller {ctrl!r} runs at Ts = {Ts[ctrl]} s, the plant samples at "
+                                f"1/f_s = {1.0 / cfg.model.f_s} s; expected the same")
+
+
+def _flat_names(table: dict[str, Any], where: str) -> dict[str, Any]:
+    """Accept ``plant.zeta_3 = ...`` written without quotes (TOML makes it a table ``plant``) as "plant.zeta_3"."""
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if k == "plant" and isinstance(v, dict):
+            for kk, vv in v.items():
+                out[f"plant.{kk}"] = vv
+        else:
+            out[k] = v
+    return out
 
 
 def load_spec(path: str | Path) -> CampaignSpec:

@@ -43,6 +43,11 @@ TUSTIN_REL_TOL = 1e-9
 # of the LMI machinery use this one (~25 s) and the bounded-rate path is tested on a coarse grid.
 QUADRATIC = SynthesisOptions(load_rate_N_per_s=None)
 PAPER_QUADRATIC_TOML = Path(__file__).resolve().parent.parent / "examples" / "paper_quadratic.toml"
+#: the long numerical studies (each 0.5-2.5 min on the shared 2-core machine) run with BEAMCTL_FULL_TESTS=1,
+#: so that the suite stays under 10 minutes; the shipped artifacts' certificates, the LMI machinery on
+#: the quadratic path and the bounded-rate LMIs (feasibility, infeasible budgets) stay in every run
+FULL = pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
+                          reason="a long numerical study (0.5-2.5 min); set BEAMCTL_FULL_TESTS=1")
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +198,7 @@ def test_generalized_plant_is_affine_with_constant_input_output_matrices(design)
     assert np.linalg.matrix_rank(v0.D12) == 2 and np.linalg.matrix_rank(v0.D21) == 2
 
 
+@FULL
 def test_single_vertex_lmi_gamma_equals_hinfsyn(paper_design):
     gp = build_generalized_plant(paper_design, 1)
     verts, _ = design_coordinates(gp, SynthesisOptions())
@@ -246,6 +252,7 @@ def test_hinf_norm_agrees_with_a_frequency_sweep(quadratic_design, result):
     assert sweep >= 0.95 * norm
 
 
+@FULL
 def test_one_channel_matches_the_full_two_by_two_problem(paper_design):
     design = paper_design
     # The 2x2 problem is block diagonal, so it is feasible exactly where the one-channel
@@ -413,6 +420,7 @@ def rate_result(design):
     return synthesize(design, options=RATE_TEST)
 
 
+@FULL
 def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_on_its_grid(design, rate_result):
     rb = rate_result
     # on the same design the arbitrary-rate problem is infeasible at 4 (the test above)
@@ -430,6 +438,7 @@ def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_
         np.testing.assert_allclose(D[0, 0], k.D[0, 0], rtol=1e-12)
 
 
+@FULL
 def test_verify_certifies_a_rate_bounded_artifact_on_its_grid(tmp_path, design, rate_result):
     art, _ = build_artifact(rate_result, design)
     back = ControllerArtifact.load(art.save(tmp_path / "rb.npz"))

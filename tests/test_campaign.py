@@ -281,3 +281,23 @@ def test_sigint_stops_cleanly_and_keeps_every_finished_case(tmp_path):
     spec = load_spec(spec_path)
     res = run_campaign(spec, out, workers=2)
     assert res["skipped"] == len(stored) and res["done"] == 16
+
+
+@pytest.mark.slow
+def test_cli_json_figures_recordings_and_a_csv_profile(tmp_path):
+    (tmp_path / "p.csv").write_text("t_s,F_x_N\n0,1500\n0.2,1800\n0.4,1800\n")
+    spec = tmp_path / "csv.toml"
+    spec.write_text('[campaign]\nname = "csv"\nrecord = true\n[base]\nexperiment = "p.csv"\n'
+                    '[grid]\nstack_limit_V = [60.0, 75.0]\n')
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "campaign", str(spec), "--out", str(tmp_path / "out"),
+                        "--workers", "1", "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout)
+    for key in ("cases", "done", "failed", "skipped", "seconds", "table", "rows", "summary", "figures"):
+        assert key in res, key
+    assert (res["cases"], res["done"], res["failed"], res["skipped"]) == (2, 2, 0, 0)
+    for row in res["rows"]:
+        assert {"stack_limit_V", "stable", "status", "q_max_mm", "V_p_peak_V", "spectral_radius"} <= set(row)
+        assert row["rows"] == 2000 and Path(row["recording"]).is_file()  # 0.4 s of the CSV profile, recorded
+    assert [Path(f).suffix for f in res["figures"]] == [".png"] and Path(res["figures"][0]).stat().st_size > 0
+    assert (tmp_path / "out" / "summary.json").is_file() and (tmp_path / "out" / "provenance.json").is_file()

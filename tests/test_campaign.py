@@ -165,9 +165,10 @@ def _start(cmd: list[str], env=None) -> subprocess.Popen:
                             env={**os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {})}, start_new_session=True)
 
 
-@pytest.fixture
-def dask_cluster(tmp_path):
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
     """A real `dask scheduler` and two `dask worker` processes (with nannies) on loopback."""
+    tmp_path = tmp_path_factory.mktemp("dask")
     sf = tmp_path / "scheduler.json"
     dask = str(Path(sys.executable).with_name("dask"))
     procs = [_start([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
@@ -255,13 +256,16 @@ def test_a_worker_killed_mid_campaign_loses_no_case_and_duplicates_none(tmp_path
 
 
 @pytest.mark.slow
-def test_sigint_stops_cleanly_and_keeps_every_finished_case(tmp_path):
+def test_sigint_keeps_every_finished_case_and_the_rerun_prints_the_json(tmp_path):
+    # a CSV profile (0.4 s), a recording per case: what an interrupted campaign must not lose
+    (tmp_path / "p.csv").write_text("t_s,F_x_N\n0,1500\n0.2,1800\n0.4,1800\n")
     spec_path = tmp_path / "long.toml"
     limits = ", ".join(str(60.0 + i) for i in range(16))
-    spec_path.write_text(_toml(f"stack_limit_V = [{limits}]\n"))
+    spec_path.write_text(f'[campaign]\nname = "long"\nrecord = true\n[base]\nexperiment = "p.csv"\n'
+                         f'[grid]\nstack_limit_V = [{limits}]\n')
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "campaign", str(spec_path), "--out", str(out),
-                          "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    cmd = [sys.executable, "-m", "hil.cli", "campaign", str(spec_path), "--out", str(out), "--workers", "1"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t_end = time.monotonic() + 180
     while len(list((out / "cases").glob("*.json"))) < 2:
@@ -276,28 +280,15 @@ def test_sigint_stops_cleanly_and_keeps_every_finished_case(tmp_path):
 
     with open(out / "table.csv", newline="") as f:
         assert {r["id"] for r in csv.DictReader(f)} == stored  # the table holds what finished
-    from hil.campaign.runner import run_campaign
-
-    spec = load_spec(spec_path)
-    res = run_campaign(spec, out, workers=2)
-    assert res["skipped"] == len(stored) and res["done"] == 16
-
-
-@pytest.mark.slow
-def test_cli_json_figures_recordings_and_a_csv_profile(tmp_path):
-    (tmp_path / "p.csv").write_text("t_s,F_x_N\n0,1500\n0.2,1800\n0.4,1800\n")
-    spec = tmp_path / "csv.toml"
-    spec.write_text('[campaign]\nname = "csv"\nrecord = true\n[base]\nexperiment = "p.csv"\n'
-                    '[grid]\nstack_limit_V = [60.0, 75.0]\n')
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "campaign", str(spec), "--out", str(tmp_path / "out"),
-                        "--workers", "1", "--json"], capture_output=True, text=True, timeout=300)
+    # the rerun skips what is stored and runs the rest; its --json is the documented object
+    r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads(r.stdout)
     for key in ("cases", "done", "failed", "skipped", "seconds", "table", "rows", "summary", "figures"):
         assert key in res, key
-    assert (res["cases"], res["done"], res["failed"], res["skipped"]) == (2, 2, 0, 0)
+    assert (res["cases"], res["done"], res["failed"], res["skipped"]) == (16, 16, 0, len(stored))
     for row in res["rows"]:
         assert {"stack_limit_V", "stable", "status", "q_max_mm", "V_p_peak_V", "spectral_radius"} <= set(row)
         assert row["rows"] == 2000 and Path(row["recording"]).is_file()  # 0.4 s of the CSV profile, recorded
     assert [Path(f).suffix for f in res["figures"]] == [".png"] and Path(res["figures"][0]).stat().st_size > 0
-    assert (tmp_path / "out" / "summary.json").is_file() and (tmp_path / "out" / "provenance.json").is_file()
+    assert (out / "summary.json").is_file() and not (out / "interrupted.json").exists()

@@ -475,13 +475,17 @@ def serve_and_record(emu: Emulator, sock: zmq.Socket, *, record: str | Path | No
                         sat_hold_s=sat_hold_s, timeout_s=timeout_s, recorder=rec, progress=progress)
     finally:
         if rec is not None:
-            results: dict[str, Any] = {"complete": res is not None and res.reason != "stopped",
-                                       "stop_reason": "interrupted" if res is None or res.reason == "stopped"
-                                       else res.reason}
-            if res is not None:
-                results.update({"counters": res.counters, "wall_time_s": res.wall_s})
-            rec.close(results)
+            rec.close(recording_results(res))
     return res
+
+
+def recording_results(res: EmulatorResult | None) -> dict[str, Any]:
+    """The result attributes a recording is closed with (``res`` None: the run was interrupted)."""
+    results: dict[str, Any] = {"complete": res is not None and res.reason != "stopped",
+                               "stop_reason": "interrupted" if res is None or res.reason == "stopped" else res.reason}
+    if res is not None:
+        results.update({"counters": res.counters, "wall_time_s": res.wall_s})
+    return results
 
 
 def warm_up(emu: Emulator) -> None:
@@ -500,11 +504,7 @@ def warm_up(emu: Emulator) -> None:
 
 def emulator_main(args: argparse.Namespace) -> int:
     """Run the emulator process: bind, wait for a controller, serve, record; returns an exit status."""
-    import dataclasses
-
-    config = load_plant_config(args.plant_params)
-    if args.seed is not None:
-        config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=args.seed))
+    config = load_plant_config(args.plant_params).with_seed(args.seed)
     profile = parse_profile(args.profile)
     emu = Emulator(config, profile)
     stop_flag = {"stop": False}

@@ -156,12 +156,13 @@ def _profile_spec(spec: RunSpec, F_x_max: float) -> str:
 
 
 def _controller(spec: RunSpec):
-    from rt_core.artifact import ControllerArtifact, artifact_sha256
+    from rt_core.artifact import ControllerArtifact
     from rt_core.controller import Controller
 
     if spec.mode == "passive":
         art = passive_artifact()
-        return Controller(art), {"controller": "passive (zero controller)", "artifact_sha256": "none"}
+        return Controller(art, u_limit_V=spec.u_limit_V), {"controller": "passive (zero controller)",
+                                                           "artifact_sha256": "none"}
     path = spec.controller or default_controller_path()
     if not Path(path).is_file():
         from hil.cli import CLIError
@@ -173,8 +174,8 @@ def _controller(spec: RunSpec):
         from hil.cli import CLIError
 
         raise CLIError(f"controller {str(path)!r}: expected 2 inputs and 2 outputs, got n_y={art.n_y}, n_u={art.n_u}")
-    return Controller.from_artifact(path), {"controller": str(path), "artifact_sha256": artifact_sha256(path),
-                                            "u_limit_V": float(art.meta.get("u_limit_V", 10.0))}
+    ctrl = Controller(art, u_limit_V=spec.u_limit_V)  # make_limits validates an explicit limit
+    return ctrl, {"controller": str(path), "artifact_sha256": art.sha256, "u_limit_V": ctrl.u_limit_V}
 
 
 def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None, config=None) -> RunOutcome:
@@ -207,9 +208,6 @@ def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None, confi
         raise ValueError("run: a PlantConfig object is for --transport cosim; the emulator process takes a file")
     config = load_plant_config(spec.plant_params) if config is None else config
     ctrl, ctrl_attrs = _controller(spec)
-    if spec.u_limit_V is not None:
-        ctrl.lims[2] = _checked_u_limit(spec.u_limit_V)
-        ctrl_attrs["u_limit_V"] = float(spec.u_limit_V)
     spec.out.mkdir(parents=True, exist_ok=True)
     profile = _profile_spec(spec, config.model.F_x_max)
     ramp = spec.experiment == "ramp"
@@ -321,24 +319,15 @@ def _table_range(profile, duration_s: float | None) -> tuple[float, float]:
     return max(0.0, float(F.min()) - TABLE_MARGIN_N), float(F.max()) + TABLE_MARGIN_N
 
 
-def _checked_u_limit(u_limit_V: float) -> float:
-    if not (isinstance(u_limit_V, (int, float)) and math.isfinite(u_limit_V) and u_limit_V > 0):
-        raise ValueError(f"run: u_limit_V: expected a finite number > 0 V, got {u_limit_V!r}")
-    return float(u_limit_V)
-
-
 def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: float, sat_hold: float,
                progress) -> RunOutcome:
     """One run as an in-process co-simulation (hil.cosim), recorded in the same HDF5 layout."""
-    import dataclasses
-
     from hil.cosim import cosimulate
-    from hil.emulator import Emulator
+    from hil.emulator import Emulator, recording_results
     from hil.profiles import parse_profile
     from hil.recording import MemoryRecorder, RunRecorder
 
-    if spec.seed is not None:
-        config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=spec.seed))
+    config = config.with_seed(spec.seed)
     t0 = time.monotonic()
     prof = parse_profile(profile, F_end_N=config.model.F_x_max)
     emu = Emulator(config, prof, F_table_N=_table_range(prof, spec.duration_s))
@@ -349,13 +338,7 @@ def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: f
         res = cosimulate(emu, ctrl, duration_s=spec.duration_s, q_stop_mm=q_stop, sat_hold_s=sat_hold, recorder=rec,
                          progress=progress)
     finally:
-        if rec is not None:
-            results: dict[str, Any] = {"complete": res is not None and res.reason != "stopped",
-                                       "stop_reason": "interrupted" if res is None or res.reason == "stopped"
-                                       else res.reason}
-            if res is not None:
-                results.update({"counters": res.counters, "wall_time_s": res.wall_s})
-            rec.close(results)
+        rec.close(recording_results(res))
     loop = {"cycles": res.rows, "misses": 0, "dropped": 0, "malformed": 0, "saturated": None, "fx_clamped": None,
             "lat_p50_us": None, "lat_p99_us": None, "comp_p50_us": None}
     outcome = RunOutcome(spec=spec, path=spec.h5, emulator=res.to_dict(), loop=loop, wall_s=time.monotonic() - t0,
@@ -378,15 +361,12 @@ def linear_check(spec: RunSpec, config) -> list[dict]:
 def _start_inproc(ctx, spec: RunSpec, config, profile: str, attrs: dict, mode: str, q_stop: float,
                   sat_hold: float, progress):
     """The emulator in a thread of this process on an inproc endpoint (same ZeroMQ context)."""
-    import dataclasses
-
     import zmq
 
     from hil.emulator import HANDSHAKE_SETTLE_S, Emulator, serve_and_record, warm_up
     from hil.profiles import parse_profile
 
-    if spec.seed is not None:
-        config = dataclasses.replace(config, plant=dataclasses.replace(config.plant, seed=spec.seed))
+    config = config.with_seed(spec.seed)
     emu = Emulator(config, parse_profile(profile))
     warm_up(emu)
     endpoint = f"inproc://beamctl-emulator-{uuid.uuid4().hex}"

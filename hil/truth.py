@@ -139,6 +139,12 @@ class PlantConfig:
         return cls(model=_rig_model(**flat),
                    plant=_from_mapping(PlantParams, tables.get("plant", {}), "plant."), source=source)
 
+    def with_seed(self, seed: int | None) -> "PlantConfig":
+        """This configuration with ``plant.seed`` replaced (``None``: unchanged)."""
+        if seed is None:
+            return self
+        return dataclasses.replace(self, plant=dataclasses.replace(self.plant, seed=seed))
+
     def to_dict(self) -> dict[str, Any]:
         """The plant file's content (loadable with :meth:`from_dict`): the model keys the emulator applies
         and the ``[plant]`` table."""

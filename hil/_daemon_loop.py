@@ -65,9 +65,10 @@ class DCtl(IntEnum):
     T0_NS = 26  #: time origin of the ring's t_s column
     SWAP_SEQ = 27  #: seq of the last frame answered before the last swap (-1: none)
     LAST_FRAME_OK = 28  #: 1 when the last message was a frame that got an answer
+    SENSOR_FAULTS = 29  #: active steps that flagged a stuck strain or load signal (each one a Fault.SENSOR)
 
 
-N_DCTL = 29
+N_DCTL = 30
 
 
 class DPar(IntEnum):
@@ -95,6 +96,7 @@ class Fault(IntEnum):
     OVERRUN = 2  #: policy "halt": CONSEC_LIMIT consecutive misses after the grace
     CONTROLLER = 3  #: the step returned NONFINITE_STATE (a failed controller)
     RECV_ERROR = 4  #: zmq_recv failed (socket closed under the loop)
+    SENSOR = 5  #: the step flagged SENSOR_STUCK or LOAD_STUCK: a frozen or disconnected strain or load signal
 
 
 class LoopExit(IntEnum):
@@ -126,6 +128,8 @@ _P_FXF, _P_PMIN, _P_PMAX, _P_Q = (int(DPar.FX_FIXED_N), int(DPar.FX_PLAUS_MIN_N)
 _P_Y0, _P_Y1, _P_F, _P_U0, _P_U1 = (int(DPar.LAST_Y0), int(DPar.LAST_Y1), int(DPar.LAST_F), int(DPar.LAST_U0),
                                     int(DPar.LAST_U1))
 _F_WD, _F_OVR, _F_CTRL, _F_RECV = int(Fault.WATCHDOG), int(Fault.OVERRUN), int(Fault.CONTROLLER), int(Fault.RECV_ERROR)
+_F_SENSOR, _SENSOR_FAULTS = int(Fault.SENSOR), int(DCtl.SENSOR_FAULTS)
+_ST_STUCK = int(StepStatus.SENSOR_STUCK) | int(StepStatus.LOAD_STUCK)
 _X_STOP, _X_SWAP, _X_RECV = int(LoopExit.STOPPED), int(LoopExit.SWAP), int(LoopExit.RECV_ERROR)
 _C_CYCLES, _C_PREV_MISS, _C_LAST_STATUS, _C_RECV_ERR = (int(Counter.CYCLES), int(Counter.PREV_MISS),
                                                         int(Counter.LAST_STATUS), int(Counter.RECV_ERRORS))
@@ -258,6 +262,12 @@ def daemon_loop(sock, mats, lims, x, work, zmats, zlims, zx, zwork, y, u, raw_rx
                 ctl[_WD_ARMED] = 0
                 if ctl[_FAULT] == 0:
                     ctl[_FAULT] = _F_CTRL
+            elif st & _ST_STUCK:
+                ctl[_ACTIVE] = 0  # the plausibility rule: a frozen sensor, 0 V from the next frame on
+                ctl[_WD_ARMED] = 0
+                ctl[_SENSOR_FAULTS] += 1
+                if ctl[_FAULT] == 0:
+                    ctl[_FAULT] = _F_SENSOR
         else:
             row_flags |= ROW_FLAG_ZERO_OUTPUT
             ctl[_ZERO] += 1

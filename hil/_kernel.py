@@ -603,7 +603,7 @@ def _rt_core_step_sha256() -> str:
 #: beside an up-to-date lock-step loop. So the loop is cached only while those sources hash to this
 #: value; otherwise it is compiled per process (correct, ~6 s). tests/test_hil_cosim.py fails when the
 #: pin is stale; updating it edits this file, which invalidates the cache.
-RT_CORE_STEP_SHA256 = "738e86bb085477aca00467d9b9c28c368382b666445e36644dea818e3c9d532b"
+RT_CORE_STEP_SHA256 = "7d064a7d321e9db3c0b3dd64e54047f035378a2eb0da3e68c6b46ac550bf5c9b"
 COSIM_CACHED = _rt_core_step_sha256() == RT_CORE_STEP_SHA256
 
 

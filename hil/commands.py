@@ -250,8 +250,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _truth_margins(art, design, loads_N) -> dict:
+    from hil.margins import truth_margins_check
+
+    return truth_margins_check(art, design, loads_N)
+
+
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
-    """Register the HIL subcommands."""
+    """Register the HIL subcommands, and the truth plant's disk margins as a ``beamctl verify`` check."""
+    from synthesis import commands as offline
+
+    if not any(name == "disk margins vs the truth plant" for name, _ in offline.VERIFY_EXTENSIONS):
+        offline.VERIFY_EXTENSIONS.append(("disk margins vs the truth plant", _truth_margins))
     _add_emulator(sub)
     _add_calibrate(sub)
     _add_run(sub)

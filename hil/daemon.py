@@ -847,6 +847,7 @@ class RigDaemon:
                 "fx_implausible": int(c[DCtl.FX_IMPLAUSIBLE]), "dropped": int(s[Counter.DROPPED]),
                 "seq_gaps": int(s[Counter.SEQ_GAPS]), "overruns": int(c[DCtl.OVERRUNS]),
                 "consec_max": int(c[DCtl.CONSEC_MAX]), "watchdog_trips": int(c[DCtl.WD_TRIPS]),
+                "sensor_faults": int(c[DCtl.SENSOR_FAULTS]),
                 "zero_answers": int(c[DCtl.ZERO_ANSWERS]), "swaps": len(self._swaps), **self.counters}
 
     # -- queries ----------------------------------------------------------------------

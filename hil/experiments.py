@@ -175,7 +175,8 @@ def _controller(spec: RunSpec):
 
         raise CLIError(f"controller {str(path)!r}: expected 2 inputs and 2 outputs, got n_y={art.n_y}, n_u={art.n_u}")
     ctrl = Controller(art, u_limit_V=spec.u_limit_V)  # make_limits validates an explicit limit
-    return ctrl, {"controller": str(path), "artifact_sha256": art.sha256, "u_limit_V": ctrl.u_limit_V}
+    return ctrl, {"controller": str(path), "artifact_sha256": art.sha256, "u_limit_V": ctrl.u_limit_V,
+                  "sched_lowpass_hz": ctrl.sched_lowpass_hz}
 
 
 def run_one(spec: RunSpec, progress: Callable[[dict], None] | None = None, config=None) -> RunOutcome:
@@ -462,6 +463,24 @@ def ramp_metrics(source) -> dict[str, Any]:
             "saturated_fraction": float(np.mean(run["flags"] & 3 != 0))}
 
 
+def _schedule_rate(run) -> dict[str, Any]:
+    """Peak |dF/dt| (N/s) of the measured load and of the scheduling signal the controller used.
+
+    The scheduling signal is recomputed from the recorded ``F_x_meas_N`` with the run's filter corner
+    (attribute ``sched_lowpass_hz``; the kernel's filter, ``rt_core.kernel.schedule_filter_reference``).
+    """
+    from rt_core.kernel import schedule_alpha, schedule_filter_reference
+
+    if "F_x_meas_N" not in run.data or run.n_rows < 2 or "sched_lowpass_hz" not in run.attrs:
+        return {}
+    Fm = run["F_x_meas_N"].astype(float)
+    Ts = float(np.median(np.diff(run["t_s"][:100])))
+    Fs = schedule_filter_reference(Fm, schedule_alpha(float(run.attrs["sched_lowpass_hz"]), Ts))
+    return {"F_x_meas_rate_peak_N_per_s": float(np.nanmax(np.abs(np.diff(Fm))) / Ts),
+            "sched_rate_peak_N_per_s": float(np.nanmax(np.abs(np.diff(Fs))) / Ts),
+            "sched_lowpass_hz": float(run.attrs["sched_lowpass_hz"])}
+
+
 def step_metrics(source) -> dict[str, Any]:
     """Table 2 values of a step run: [before, peak, after] of q_1,y in mm (``source`` as :func:`ramp_metrics`)."""
     run = _run(source)
@@ -473,7 +492,8 @@ def step_metrics(source) -> dict[str, Any]:
         return {"table2": None, "rows": run.n_rows}
     i = int(np.argmax(np.abs(np.where(pk, qy, 0.0))))
     F = run["F_x_N"]
-    return {"table2": [float(np.mean(qy[b])), float(qy[i]), float(np.mean(qy[a]))], "t_peak_s": float(run["t_s"][i]),
+    return {**_schedule_rate(run),
+            "table2": [float(np.mean(qy[b])), float(qy[i]), float(np.mean(qy[a]))], "t_peak_s": float(run["t_s"][i]),
             "F_x_peak_N": float(np.max(F)), "t_F_x_peak_s": float(run["t_s"][int(np.argmax(F))]),
             "after_abs_max_mm": float(np.max(np.abs(qy[a]))), "rows": run.n_rows}
 

@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .artifact import ControllerArtifact
-from .kernel import make_limits, pack_matrices, step_kernel, work_size
+from .kernel import (DEFAULT_SCHED_LOWPASS_HZ, DEFAULT_STUCK_SAMPLES, make_limits, new_work, pack_matrices,
+                     reset_schedule, schedule_alpha, step_kernel)
 from .status import StepStatus
 
 __all__ = ["Controller", "DEFAULT_U_LIMIT_V"]
@@ -37,6 +38,13 @@ class Controller:
     u_limit_V
         Symmetric output limit in V; default ``artifact.meta["u_limit_V"]``,
         else :data:`DEFAULT_U_LIMIT_V`.
+    sched_lowpass_hz
+        Corner of the scheduling signal's first-order low-pass in Hz (0: off, the raw load
+        schedules the matrices); default ``artifact.meta["scheduling_lowpass_hz"]``, else
+        :data:`rt_core.kernel.DEFAULT_SCHED_LOWPASS_HZ` (docs/runtime.md "Scheduling filter").
+    stuck_samples
+        Repeats of a bit-identical y or F_x channel that set ``SENSOR_STUCK`` / ``LOAD_STUCK``
+        (default :data:`rt_core.kernel.DEFAULT_STUCK_SAMPLES`; 0: never).
 
     Examples
     --------
@@ -46,34 +54,42 @@ class Controller:
     <StepStatus.OK: 0>
     """
 
-    def __init__(self, artifact: ControllerArtifact, u_limit_V: float | None = None) -> None:
+    def __init__(self, artifact: ControllerArtifact, u_limit_V: float | None = None,
+                 sched_lowpass_hz: float | None = None, stuck_samples: int = DEFAULT_STUCK_SAMPLES) -> None:
         if u_limit_V is None:
             u_limit_V = float(artifact.meta.get("u_limit_V", DEFAULT_U_LIMIT_V))
+        if sched_lowpass_hz is None:
+            sched_lowpass_hz = artifact.meta.get("scheduling_lowpass_hz", DEFAULT_SCHED_LOWPASS_HZ)
+        if isinstance(sched_lowpass_hz, bool) or not isinstance(sched_lowpass_hz, (int, float)):
+            raise ValueError(f"sched_lowpass_hz: expected a number in Hz (0: off), got {sched_lowpass_hz!r}")
         self.artifact = artifact
+        self.sched_lowpass_hz = float(sched_lowpass_hz)
         self.mats = pack_matrices(artifact)
-        self.lims = make_limits(artifact.F_x_min, artifact.F_x_max, float(u_limit_V), artifact.knots[1:-1])
+        self.lims = make_limits(artifact.F_x_min, artifact.F_x_max, float(u_limit_V), artifact.knots[1:-1],
+                                schedule_alpha(self.sched_lowpass_hz, artifact.Ts), stuck_samples)
         self._x = np.zeros(artifact.n_states)
         self._y = np.zeros(artifact.n_y)
         self._u = np.zeros(artifact.n_u)
-        self._work = np.zeros(work_size(artifact.n_states, artifact.n_u))
+        self._work = new_work(artifact.n_states, artifact.n_u, artifact.n_y)
         self._last_status = StepStatus.OK
 
     @classmethod
-    def from_artifact(cls, path: str | os.PathLike[str], u_limit_V: float | None = None) -> "Controller":
+    def from_artifact(cls, path: str | os.PathLike[str], u_limit_V: float | None = None,
+                      sched_lowpass_hz: float | None = None) -> "Controller":
         """Load an artifact file (:meth:`ControllerArtifact.load`) and build a controller from it.
 
         Parameters
         ----------
         path
             The ``.npz`` artifact.
-        u_limit_V
-            Output limit in V (see the class parameters).
+        u_limit_V, sched_lowpass_hz
+            See the class parameters.
 
         Returns
         -------
         Controller
         """
-        return cls(ControllerArtifact.load(path), u_limit_V=u_limit_V)
+        return cls(ControllerArtifact.load(path), u_limit_V=u_limit_V, sched_lowpass_hz=sched_lowpass_hz)
 
     # -- properties -----------------------------------------------------------------
     @property
@@ -117,9 +133,16 @@ class Controller:
 
     # -- stepping -------------------------------------------------------------------
     def reset(self) -> None:
-        """Set the state to zero and the last status to OK."""
+        """Set the state to zero, restart the scheduling filter and the stuck-input counters, status OK."""
         self._x[:] = 0.0
+        reset_schedule(self._work, self.artifact.n_states, self.artifact.n_u, self.artifact.n_y)
         self._last_status = StepStatus.OK
+
+    @property
+    def scheduling_load_N(self) -> float:
+        """The scheduling signal F_s (N) of the last step: the filtered load the matrices were taken at
+        (before clamping to the design range); NaN before the first finite F_x."""
+        return float(self._work[-1])
 
     def step_into(self, y: NDArray[np.float64], F_x: float, out: NDArray[np.float64]) -> StepStatus:
         """Advance one sample, writing the applied output (V) into ``out``; real-time safe.

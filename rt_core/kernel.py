@@ -5,12 +5,26 @@ objects, GIL released). Not real-time safe: :func:`reference_step`,
 :func:`pack_matrices`, :func:`make_limits`.
 
 One step, at sample k, with the discrete matrices interpolated at the clamped
-load ``F = clamp(F_x, F_x_min, F_x_max)`` (of F's segment ``s`` for a segmented artifact,
+scheduling load ``F = clamp(F_s, F_x_min, F_x_max)`` (of F's segment ``s`` for a segmented artifact,
 ``Cd_e[s] + F Cd_g[s]``; one segment is the affine controller)::
+
+    F_s     <- F_s + alpha (F_x - F_s)          (F_s = F_x on the first sample)
 
     u_unsat = (Cd_e + F Cd_g) x + (Dd_e + F Dd_g) y
     u       = clip(u_unsat, -u_limit, +u_limit)
     x      <- (Ad_e + F Ad_g) x + (Bd_e + F Bd_g) y + (Lw_e + F Lw_g) (u - u_unsat)
+
+Sensor plausibility: a channel of ``y`` (or ``F_x``) that stays bit-identical for
+``lims[LIM_STUCK]`` samples sets ``SENSOR_STUCK`` (``LOAD_STUCK``): a live, noisy signal never repeats
+that long, a frozen or disconnected one does. The step goes on (its output is bounded by the limit,
+its state by the anti-windup); the caller decides (the rig daemon goes to 0 V).
+
+``F_s`` is the scheduling signal: the measured load through a first-order low-pass,
+``alpha = 1 - exp(-2 pi f_c Ts)`` (``lims[LIM_SCHED_ALPHA]``; 1: no filter). The load cell's
+1 N rms noise is ~7e3 N/s rms of sample-to-sample rate, a large part of the rate bound the
+synthesis certified (docs/runtime.md "Scheduling filter"). Both live in ``work`` after the scratch
+space: ``[scratch (n + 2 n_u), y_last (n_y), y_repeats (n_y), F_last, F_repeats, F_s]`` (NaN: not
+started, the next input is taken as it is; :func:`new_work`).
 
 The anti-windup term vanishes unless the output saturates; it feeds the
 difference between the applied and the computed output back into the state so
@@ -39,12 +53,35 @@ __all__ = [
     "LIM_F_X_MIN",
     "LIM_F_X_MAX",
     "LIM_U_LIMIT",
+    "LIM_SCHED_ALPHA",
+    "LIM_STUCK",
+    "LIM_KNOTS",
+    "DEFAULT_STUCK_SAMPLES",
+    "new_work",
+    "reset_schedule",
+    "schedule_alpha",
+    "schedule_filter_reference",
+    "DEFAULT_SCHED_LOWPASS_HZ",
 ]
 
-# Indices into the limits array (float64[3]).
+# Indices into the limits array (float64[4 + interior knots]).
 LIM_F_X_MIN = 0
 LIM_F_X_MAX = 1
 LIM_U_LIMIT = 2
+LIM_SCHED_ALPHA = 3
+LIM_STUCK = 4  # samples of a bit-identical input that flag it stuck (0: never)
+LIM_KNOTS = 5  # the interior knots from here on
+
+#: samples (50 ms at 5 kHz) of a bit-identical y or F_x channel before SENSOR_STUCK / LOAD_STUCK: the
+#: emulator's noise (1 N rms load cell, strain-amplifier noise) never repeats a float64 value twice in a
+#: row; a 16-bit ADC of a live signal repeats a code for a few samples at most
+DEFAULT_STUCK_SAMPLES = 250
+
+#: Hz, the scheduling filter's default corner (runtime setting; an artifact's meta
+#: ``scheduling_lowpass_hz`` overrides it). Measured on the paper's step profile with 1 N rms load-cell
+#: noise: the filtered signal's peak rate is 4.4e4 N/s (raw 7.2e4), within half the synthesis' 1e5 N/s
+#: bound, for a lag of at most 346 N during the step's rise (docs/runtime.md "Scheduling filter").
+DEFAULT_SCHED_LOWPASS_HZ = 20.0
 
 # Plain ints for the compiled code (numba reads module globals as constants).
 _OK = int(StepStatus.OK)
@@ -52,6 +89,8 @@ _FX_CLAMPED = int(StepStatus.FX_CLAMPED)
 _NONFINITE_INPUT = int(StepStatus.NONFINITE_INPUT)
 _SATURATED = int(StepStatus.SATURATED)
 _NONFINITE_STATE = int(StepStatus.NONFINITE_STATE)
+_SENSOR_STUCK = int(StepStatus.SENSOR_STUCK)
+_LOAD_STUCK = int(StepStatus.LOAD_STUCK)
 
 
 def pack_matrices(art: ControllerArtifact) -> tuple[NDArray[np.float64], ...]:
@@ -69,26 +108,80 @@ def pack_matrices(art: ControllerArtifact) -> tuple[NDArray[np.float64], ...]:
 
 
 def make_limits(F_x_min_N: float, F_x_max_N: float, u_limit_V: float,
-                interior_knots_N=()) -> NDArray[np.float64]:
-    """Return the limits array ``[F_x_min (N), F_x_max (N), u_limit (V), knot_1, ..., knot_K-1 (N)]``.
+                interior_knots_N=(), sched_alpha: float = 1.0, stuck_samples: int = 0) -> NDArray[np.float64]:
+    """Return the limits array ``[F_x_min (N), F_x_max (N), u_limit (V), alpha, stuck, knot_1, ..., knot_K-1 (N)]``.
 
     ``interior_knots_N``: the knots strictly between F_x_min and F_x_max of a segmented
-    artifact (``art.knots[1:-1]``), increasing; empty for an affine one.
+    artifact (``art.knots[1:-1]``), increasing; empty for an affine one. ``sched_alpha``: the
+    scheduling filter's coefficient in (0, 1] (:func:`schedule_alpha`; 1, the default: no filter).
+    ``stuck_samples``: repeats of a bit-identical input that flag it stuck (0, the default: never;
+    :class:`~rt_core.controller.Controller` uses :data:`DEFAULT_STUCK_SAMPLES`).
     """
     if not (math.isfinite(u_limit_V) and u_limit_V > 0):
         raise ValueError(f"u_limit_V: expected a finite number > 0 V, got {u_limit_V}")
     if not (math.isfinite(F_x_min_N) and math.isfinite(F_x_max_N) and F_x_min_N < F_x_max_N):
         raise ValueError(f"F_x range: expected finite F_x_min < F_x_max, got [{F_x_min_N}, {F_x_max_N}] N")
+    if not (0.0 < sched_alpha <= 1.0):
+        raise ValueError(f"sched_alpha: expected a number in (0, 1], got {sched_alpha}")
+    if isinstance(stuck_samples, bool) or not isinstance(stuck_samples, (int, np.integer)) or not 0 <= stuck_samples <= 2**40:
+        raise ValueError(f"stuck_samples: expected an integer in [0, 2**40] (0: off), got {stuck_samples!r}")
     k = np.asarray(interior_knots_N, dtype=np.float64).reshape(-1)
     edges = np.concatenate([[F_x_min_N], k, [F_x_max_N]])
     if not (np.all(np.isfinite(k)) and np.all(np.diff(edges) > 0)):
         raise ValueError(f"interior knots: expected increasing loads inside ({F_x_min_N}, {F_x_max_N}) N, got {k.tolist()}")
-    return np.concatenate([[F_x_min_N, F_x_max_N, u_limit_V], k]).astype(np.float64)
+    return np.concatenate([[F_x_min_N, F_x_max_N, u_limit_V, sched_alpha, float(stuck_samples)], k]).astype(np.float64)
 
 
-def work_size(n_states: int, n_u: int) -> int:
-    """Length of the float64 work array :func:`step_kernel` needs: ``n_states + 2 n_u``."""
-    return n_states + 2 * n_u
+def schedule_alpha(f_c_hz: float, Ts: float) -> float:
+    """Coefficient of the scheduling low-pass: ``1 - exp(-2 pi f_c Ts)``; ``f_c_hz = 0``: 1 (no filter).
+
+    Raises ValueError unless ``f_c_hz`` is 0 or finite in (0, 1 / (2 Ts)] (up to Nyquist) and Ts > 0.
+    """
+    if not (math.isfinite(Ts) and Ts > 0):
+        raise ValueError(f"Ts: expected a finite number > 0 s, got {Ts}")
+    if f_c_hz == 0:
+        return 1.0
+    if not (math.isfinite(f_c_hz) and 0 < f_c_hz <= 0.5 / Ts):
+        raise ValueError(f"scheduling low-pass: expected 0 (off) or a corner in (0, {0.5 / Ts:g}] Hz, got {f_c_hz}")
+    return 1.0 - math.exp(-2.0 * math.pi * f_c_hz * Ts)
+
+
+def schedule_filter_reference(F_x_N: NDArray, alpha: float) -> NDArray[np.float64]:
+    """The scheduling signal F_s the kernel computes from a sequence of measured loads (plain numpy, offline)."""
+    F = np.asarray(F_x_N, dtype=np.float64)
+    out = np.empty_like(F)
+    s = math.nan
+    for k, v in enumerate(F):
+        if math.isfinite(v):  # the kernel neither reads nor updates F_s on a non-finite input
+            s = v if s != s else s + alpha * (v - s)
+        out[k] = s
+    return out
+
+
+def work_size(n_states: int, n_u: int, n_y: int | None = None) -> int:
+    """Length of the float64 work array :func:`step_kernel` needs: ``n_states + 2 n_u`` scratch, then
+    ``2 n_y + 3`` of sensor-plausibility and scheduling state (``n_y`` defaults to ``n_u``)."""
+    n_y = n_u if n_y is None else n_y
+    return n_states + 2 * n_u + 2 * n_y + 3
+
+
+def new_work(n_states: int, n_u: int, n_y: int | None = None) -> NDArray[np.float64]:
+    """A work array for :func:`step_kernel`: scratch zeros, the input history and F_s not started."""
+    n_y = n_u if n_y is None else n_y
+    w = np.zeros(work_size(n_states, n_u, n_y))
+    reset_schedule(w, n_states, n_u, n_y)
+    return w
+
+
+def reset_schedule(work: NDArray[np.float64], n_states: int, n_u: int, n_y: int | None = None) -> None:
+    """Restart the scheduling filter and the stuck-input counters (the next input is taken as it is)."""
+    n_y = n_u if n_y is None else n_y
+    b = n_states + 2 * n_u
+    work[b:b + n_y] = math.nan          # y_last
+    work[b + n_y:b + 2 * n_y] = 0.0     # y_repeats
+    work[b + 2 * n_y] = math.nan        # F_last
+    work[b + 2 * n_y + 1] = 0.0         # F_repeats
+    work[b + 2 * n_y + 2] = math.nan    # F_s
 
 
 # fastmath: only reassociation and contraction (lets LLVM vectorise the dot
@@ -105,8 +198,9 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
     mats : tuple of 10 float64 C-contiguous 3-D arrays (segment, row, col)
         From :func:`pack_matrices`; ``lims`` must carry the artifact's interior knots
         (``make_limits(..., art.knots[1:-1])``, as :class:`~rt_core.controller.Controller` does).
-    lims : float64[3 + n_segments - 1]
-        From :func:`make_limits`: F_x_min (N), F_x_max (N), u_limit (V), interior knots (N).
+    lims : float64[5 + n_segments - 1]
+        From :func:`make_limits`: F_x_min (N), F_x_max (N), u_limit (V), scheduling filter alpha,
+        stuck-input samples, interior knots (N).
     x : float64[n]
         Controller state, updated in place (held on non-finite input/result).
     y : float64[n_y]
@@ -115,8 +209,9 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
         Measured axial load in N.
     u_out : float64[n_u]
         Output voltages in V, written.
-    work : float64[n + 2 n_u]
-        Scratch space (see :func:`work_size`).
+    work : float64[work_size(n, n_u, n_y)]
+        Scratch space, then the sensor-plausibility state and the scheduling signal F_s in N
+        (:func:`new_work`).
 
     Returns
     -------
@@ -137,7 +232,35 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
             u_out[i] = 0.0
         return _NONFINITE_INPUT
 
-    F = F_x
+    # sensor plausibility: runs of bit-identical inputs (counters stop at the limit: never overflow)
+    stuck = lims[4]
+    b = n + 2 * nu
+    for j in range(ny):
+        if y[j] == work[b + j]:
+            if work[b + ny + j] < stuck:
+                work[b + ny + j] += 1.0
+        else:
+            work[b + j] = y[j]
+            work[b + ny + j] = 0.0
+        if stuck > 0 and work[b + ny + j] >= stuck:
+            status |= _SENSOR_STUCK
+    fb = b + 2 * ny
+    if F_x == work[fb]:
+        if work[fb + 1] < stuck:
+            work[fb + 1] += 1.0
+    else:
+        work[fb] = F_x
+        work[fb + 1] = 0.0
+    if stuck > 0 and work[fb + 1] >= stuck:
+        status |= _LOAD_STUCK
+
+    fs = fb + 2
+    F = work[fs]
+    if F != F or lims[3] >= 1.0:  # not started, or no filter: the measurement as it is (bit-exact)
+        F = F_x
+    else:
+        F += lims[3] * (F_x - F)
+    work[fs] = F
     if F < lims[0]:
         F = lims[0]
         status |= _FX_CLAMPED
@@ -146,7 +269,7 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
         status |= _FX_CLAMPED
     ulim = lims[2]
     s = 0  # segment: the number of interior knots at or below F (a handful: a linear scan)
-    for k in range(3, lims.shape[0]):
+    for k in range(5, lims.shape[0]):
         if F >= lims[k]:
             s += 1
     if s > Ae.shape[0] - 1:  # more knots than segments (a caller's mistake): never index past the last one
@@ -228,7 +351,8 @@ def reference_step(
     y
         Measured voltages in V.
     F_x
-        Axial load in N.
+        Scheduling load in N: the kernel's F_s. Without the scheduling filter (``alpha = 1``) that is
+        the measured load; with it, feed :func:`schedule_filter_reference` of the measured sequence.
     u_limit_V
         Output limit in V.
 

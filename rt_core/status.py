@@ -35,6 +35,16 @@ class StepStatus(IntFlag):
         The updated state or the output would have been non-finite (an
         unstable or corrupt controller). The safe output 0 V was written and
         the state was held.
+    SENSOR_STUCK
+        A strain channel of ``y`` has been bit-identical for at least the
+        configured number of samples (``make_limits(stuck_samples=...)``):
+        a frozen or disconnected amplifier (a live, noisy signal never
+        repeats that long). The step itself is unchanged (the output stays
+        bounded by the limit and the anti-windup); acting on it is the
+        caller's rule (the rig daemon goes to 0 V, docs/daemon.md).
+    LOAD_STUCK
+        The same for the load cell's ``F_x``: the scheduling signal is
+        frozen, so the matrices may belong to another load.
     """
 
     OK = 0
@@ -42,6 +52,8 @@ class StepStatus(IntFlag):
     NONFINITE_INPUT = 2
     SATURATED = 4
     NONFINITE_STATE = 8
+    SENSOR_STUCK = 16
+    LOAD_STUCK = 32
 
 
 class LoopStatus(IntFlag):

@@ -10,11 +10,16 @@ import argparse
 import json
 import math
 import sys
-from typing import Any
+from typing import Any, Callable
 
 from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S
 
-__all__ = ["add_subcommands", "parse_loads", "print_json", "UsageError"]
+__all__ = ["add_subcommands", "parse_loads", "print_json", "UsageError", "VERIFY_EXTENSIONS"]
+
+#: checks other packages add to ``beamctl verify``: ``(name, f)`` with ``f(artifact, design, loads_N) -> dict``
+#: merged into the report (``hil.commands`` registers the truth plant's disk margins; synthesis never
+#: imports hil, the CLI composes them)
+VERIFY_EXTENSIONS: list[tuple[str, Callable[..., dict]]] = []
 
 
 def parse_loads(text: str) -> list[float]:
@@ -226,6 +231,10 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     prog, update = _progress()
     with prog:
         report = verify_artifact(art, design, n_loads=args.loads, analysis_lmi=not args.quick, progress=update)
+        loads = [row["load_N"] for row in report["frozen_hinf"]]
+        for name, check in VERIFY_EXTENSIONS:
+            update(f"{name}", 1.0)
+            report.update(check(art, design, loads))
     if report["params_differing_from_artifact"]:
         print(f"warning: checked against parameters that differ from the artifact's recorded ones in "
               f"{', '.join(report['params_differing_from_artifact'])}; pass the artifact's --params file",
@@ -263,8 +272,21 @@ def _print_verify_table(r: dict) -> None:
               ok(r["certified"]))
     t.add_row("LTI vertex gammas (hinfsyn)", ", ".join(f"{g:.4g}" for g in r["lti_vertex_gamma"]), "")
     t.add_row("conservatism gamma / max LTI", f"{r['conservatism']:.3g}", "")
-    t.add_row(f"discretisation mismatch < {r['discretization_f_max_hz']:.0f} Hz", f"{r['discretization_mismatch']:.3g}", "")
+    t.add_row("max frozen H-inf norm, discrete (ZOH + delay)", f"{r['max_frozen_hinf_discrete']:.4g}",
+              ok(r["discrete_certified"]))
+    cert = r["certificate"]
+    if "dense_grid_residual" in cert:
+        t.add_row(f"certificate between grid loads ({cert['dense_grid_points']} loads)",
+                  f"{cert['dense_grid_residual']:.3g} at {cert['dense_grid_worst_load_N']:.0f} N", "")
+    t.add_row(f"discretisation mismatch < {r['discretization_f_max_hz']:.0f} Hz (relative / loop-weighted)",
+              f"{r['discretization_mismatch']:.3g} / {r['discretization_mismatch_loop']:.3g}", "")
     t.add_row("controller poles, max |s| / 2 pi", f"{r['controller_poles_max_hz']:.0f} Hz", "")
+    t.add_row("controller itself, max real part", f"{r['controller_max_real_part_rad_s']:.4g} rad/s", "")
+    if "disk_margin_min" in r:
+        t.add_row("disk margin vs truth plant, min (gain, phase)",
+                  f"{r['disk_margin_min']:.3g} ({r['disk_gain_margin_min_db']:.2f} dB, "
+                  f"{r['disk_phase_margin_min_deg']:.1f} deg) at {r['disk_margin_min_load_N']:.0f} N, "
+                  f"{r['disk_margin_min_f_hz']:.0f} Hz", "")
     Console().print(t)
 
 

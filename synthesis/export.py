@@ -10,6 +10,7 @@ owns the format.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from importlib import metadata
@@ -23,10 +24,11 @@ import scipy.linalg
 from rt_core.artifact import FORMAT_VERSION, ControllerArtifact, schedule_through
 from synthesis.discretize import anti_windup_gain, tustin
 from synthesis.gainsched import SynthesisResult
+from synthesis.integral import compose, integral_gain
 from synthesis.lmi import VertexController
 from synthesis.params import DesignParams
 
-__all__ = ["two_channel", "build_artifact", "DEFAULT_ARTIFACT", "QUADRATIC_ARTIFACT", "vertex_matrices"]
+__all__ = ["two_channel", "with_integral", "build_artifact", "DEFAULT_ARTIFACT", "QUADRATIC_ARTIFACT", "vertex_matrices"]
 
 #: The shipped default controller (``beamctl synthesize`` on the defaults reproduces it: bounded load
 #: rate, FE-fitted design model, piecewise affine in F_x; docs/synthesis.md).
@@ -40,14 +42,26 @@ def _block_diag2(M: NDArray) -> NDArray:
     return scipy.linalg.block_diag(M, M)
 
 
-def two_channel(result: SynthesisResult) -> list[VertexController]:
-    """The y/z block-diagonal 2x2 controller at both vertices (identity for a 2-channel result)."""
-    if result.n_channels == 2:
+def with_integral(result: SynthesisResult, design: DesignParams) -> list[VertexController]:
+    """The knot controllers that run, K = F_i K' (``synthesis.integral.compose``), or K' itself without F_i."""
+    w_i = integral_gain(design.weights)
+    if w_i is None:
         return list(result.controllers)
+    return [dataclasses.replace(k, **dict(zip("ABCD", compose(k.A, k.B, k.C, k.D, w_i)))) for k in result.controllers]
+
+
+def two_channel(result: SynthesisResult, controllers: list[VertexController] | None = None) -> list[VertexController]:
+    """The y/z block-diagonal 2x2 controller at every knot (identity for a 2-channel result).
+
+    ``controllers``: the knot controllers to assemble (default ``result.controllers``), e.g. :func:`with_integral`'s.
+    """
+    ks = list(result.controllers) if controllers is None else controllers
+    if result.n_channels == 2:
+        return ks
     return [VertexController(A=_block_diag2(k.A), B=_block_diag2(k.B), C=_block_diag2(k.C), D=_block_diag2(k.D),
                              status=k.status, norm_A=k.norm_A, residual=k.residual, seconds=k.seconds,
                              objective=k.objective)
-            for k in result.controllers]
+            for k in ks]
 
 
 def vertex_matrices(ks: list[VertexController]) -> list[tuple[NDArray, NDArray, NDArray, NDArray]]:
@@ -67,6 +81,48 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+#: points per segment on which the interpolated saturated dynamics A_d - L_w C_d are checked
+AW_CHECK_POINTS = 16
+#: a segment is halved at most this often (2^6 = 64 sub-segments) before the export gives up
+AW_MAX_HALVINGS = 6
+
+
+def _aw_radius(F0, F1, d0, d1, L0, L1) -> float:
+    """Largest spectral radius of the affinely interpolated A_d - L_w C_d inside [F0, F1]."""
+    worst = 0.0
+    for t in np.linspace(0.0, 1.0, AW_CHECK_POINTS + 1)[1:-1]:
+        Ad = (1 - t) * d0[0] + t * d1[0]
+        Cd = (1 - t) * d0[2] + t * d1[2]
+        Lw = (1 - t) * L0 + t * L1
+        worst = max(worst, float(np.abs(np.linalg.eigvals(Ad - Lw @ Cd)).max()))
+    return worst
+
+
+def _refine_for_anti_windup(F, ks, disc_k, Lw_k, Ts, f_prewarp_hz):
+    """Halve every segment on which the interpolated saturated dynamics are not Schur stable.
+
+    The LQR gain makes ``A_d - L_w C_d`` stable at each knot, not in between: with the integral
+    factor's pole at z = 1 the interpolation reached a radius of 1.023 inside 3684-3900 N (measured).
+    A new knot at a segment's midpoint carries the continuous controller there (the mean of its
+    neighbours: K is affine on the segment, so the continuous schedule is unchanged), Tustin-
+    discretised and with its own LQR gain.
+    """
+    for _ in range(AW_MAX_HALVINGS + 1):
+        bad = [i for i in range(len(F) - 1)
+               if _aw_radius(F[i], F[i + 1], disc_k[i], disc_k[i + 1], Lw_k[i], Lw_k[i + 1]) >= 1.0]
+        if not bad:
+            return F, ks, disc_k, Lw_k
+        for i in reversed(bad):
+            k_mid = tuple(0.5 * (a + b) for a, b in zip(ks[i], ks[i + 1]))
+            d_mid = tustin(*k_mid, Ts, f_prewarp_hz)
+            F.insert(i + 1, 0.5 * (F[i] + F[i + 1]))
+            ks.insert(i + 1, k_mid)
+            disc_k.insert(i + 1, d_mid)
+            Lw_k.insert(i + 1, anti_windup_gain(d_mid[0], d_mid[2]))
+    raise ValueError(f"anti-windup: the saturated dynamics stay unstable between knots after "
+                     f"{AW_MAX_HALVINGS} halvings of segments {bad}")
+
+
 def build_artifact(result: SynthesisResult, design: DesignParams, *, f_prewarp_hz: float | None = None,
                    extra_meta: dict | None = None) -> tuple[ControllerArtifact, list[tuple[NDArray, ...]]]:
     """The artifact for a synthesis result (two channels, continuous + discrete + anti-windup).
@@ -80,10 +136,11 @@ def build_artifact(result: SynthesisResult, design: DesignParams, *, f_prewarp_h
     p = design.model
     # Controller states stay in the reconstruction's coordinates (R = S diagonal): the
     # recorded closed-loop Lyapunov matrix below refers to them.
-    ks = vertex_matrices(two_channel(result))
-    F = result.schedule_knots
+    ks = vertex_matrices(two_channel(result, with_integral(result, design)))
+    F = list(result.schedule_knots)
     disc_k = [tustin(*k, p.T_s, f_prewarp_hz) for k in ks]
     Lw_k = [anti_windup_gain(Ad, Cd) for Ad, _, Cd, _ in disc_k]
+    F, ks, disc_k, Lw_k = _refine_for_anti_windup(F, ks, disc_k, Lw_k, p.T_s, f_prewarp_hz)
     method = "tustin" if f_prewarp_hz is None else f"tustin, prewarped at {f_prewarp_hz:g} Hz"
 
     cont = [schedule_through(F, [k[i] for k in ks]) for i in range(4)]

@@ -202,8 +202,29 @@ def design_coordinates(gp: GeneralizedPlant, options: SynthesisOptions) -> tuple
     y_scale = float(np.abs(gp.D21).max())  # |W_n(inf)|: unit-norm D21 in scaled units
     # Balance before the measurement scaling: balancing with C2 / y_scale under-weights the
     # measured output and gave Lyapunov variables ~100x more spread (cond(I - XY) ~1e12 vs ~1e7).
-    T, hsv = balanced_truncation_transform(gp.at(gp.F_x_min).scaled(options.omega_0, 1.0))
-    keep = int(np.sum(hsv > options.hsv_rtol * hsv[0]))
+    v0 = gp.at(gp.F_x_min).scaled(options.omega_0, 1.0)
+    ii = gp.integrator_states
+    if not ii:
+        T, hsv = balanced_truncation_transform(v0)
+        keep = int(np.sum(hsv > options.hsv_rtol * hsv[0]))
+    else:
+        # the integral factor's states are marginal (no gramian): balance and truncate the rest, which
+        # is the plant without F_i, and keep x_i as they are, after the kept balanced states
+        rest = [i for i in range(gp.order) if i not in ii]
+        sub = Vertex(A=v0.A[np.ix_(rest, rest)], B1=v0.B1[rest], B2=v0.B2[rest], C1=v0.C1[:, rest],
+                     C2=v0.C2[:, rest], D11=v0.D11, D12=v0.D12, D21=v0.D21)
+        T_r, hsv = balanced_truncation_transform(sub)
+        k_r = int(np.sum(hsv > options.hsv_rtol * hsv[0]))
+        T = np.zeros((gp.order, gp.order))
+        cols = list(range(k_r)) + list(range(k_r + len(ii), gp.order))
+        T[np.ix_(rest, cols)] = T_r
+        # scale each x_i so that its input and output couplings are of one size (balanced like the
+        # rest): unscaled, B2 is ~0.02 and C1 ~38 on x_i, and the bounded-rate controller LMI failed
+        # with solver status 'error' at every back-off (measured)
+        for c, i in enumerate(ii):
+            b, cz = float(np.abs(v0.B2[i]).max()), float(np.linalg.norm(v0.C1[:, i]))
+            T[i, k_r + c] = math.sqrt(b / cz) if b > 0 and cz > 0 else 1.0
+        keep = k_r + len(ii)
     design = [v.scaled(options.omega_0, y_scale).transformed(T, keep) for v in gp.vertices()]
     Ti = np.linalg.inv(T)
     return design, {"y_scale": y_scale, "hsv": hsv, "keep": keep, "W": Ti[:keep, :], "V": T[:, :keep]}

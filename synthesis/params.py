@@ -256,7 +256,9 @@ class WeightParams:
     W_n_b: float = declare(1.0 / 75.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(inf)|")
     W_n_p: int = declare(4, "", 1, 8, integer=True, doc="noise weight order")
     W_n_fc_hz: float = declare(400.0, "Hz", 0.0, lo_open=True, doc="noise weight cut-off")
-    W_y_a: float = declare(1.0 / 1000.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(0)|")
+    W_y_a: float = declare(1.0e-4, "V", 0.0, lo_open=True,
+                           doc="output weight: 1/|W_y(0)| (the paper: 1/1000; 1e-4 here, so that the low-frequency "
+                               "performance binds and the synthesis keeps the integrator of I_fc_hz, docs/synthesis.md)")
     W_y_b: float = declare(5.0, "V", 0.0, lo_open=True, doc="output weight: 1/|W_y(inf)|")
     W_y_p: int = declare(1, "", 1, 8, integer=True, doc="output weight order")
     W_y_fc_hz: float = declare(200.0, "Hz", 0.0, lo_open=True,
@@ -268,6 +270,12 @@ class WeightParams:
                          doc="roll-off weight order (0: no roll-off weight, the paper's eq. 45 alone)")
     W_r_fc_hz: float = declare(60.0, "Hz", 0.0, lo_open=True,
                                doc="roll-off weight cut-off (|W_r| = 1 near 110 Hz, 1.8 at 150 Hz, 12 at 500 Hz, 19 at 800 Hz)")
+
+    # --- integral action (our addition, docs/synthesis.md "Integral action") ---
+    I_fc_hz: float = declare(10.0, "Hz", 0.0,
+                             doc="integral action: the synthesis designs K' for the plant with F_i(s) = (s + w_i)/s, "
+                                 "w_i = 2 pi I_fc_hz, at its input and the artifact holds K = F_i K', an integrator "
+                                 "in every output (synthesis.integral; 0: none, the paper's controller)")
 
     def __post_init__(self) -> None:
         validate_fields(self, "weights.")

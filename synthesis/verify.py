@@ -39,17 +39,23 @@ import scipy.linalg
 from rt_core.artifact import ControllerArtifact
 from synthesis.gainsched import balanced_truncation_transform
 from synthesis.genplant import Vertex, build_generalized_plant
+from synthesis.integral import integral_gain, peel
 from synthesis.lmi import (SolverChoice, brl_certificate, brl_rate_certificate, brl_rate_residual, brl_residual,
                            closed_loop)
 from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
+from synthesis.discretize import tustin
 from synthesis.params import DesignParams
+from synthesis.weights import W_n, W_r, W_y
 
 __all__ = ["verify_artifact", "split_channels", "hinf_norm", "HINF_RTOL", "figure7", "lti_vertex_gammas", "params_differing",
            "VALUES_BEFORE_KEY"]
 
 #: Relative accuracy asked of the H-inf norm computation.
 HINF_RTOL = 1e-6
+#: the rate-bounded certificate is also checked on this many points per interval of the synthesis
+#: grid (8: eighths, the midpoints among them; 8 (K - 1) + 1 loads for a K-load grid, 49 for 7, 7x)
+DENSE_GRID_FACTOR = 8
 
 
 _CONT_KEYS = ("A_e", "A_g", "B_e", "B_g", "C_e", "C_g", "D_e", "D_g")
@@ -88,6 +94,36 @@ def _at(mats: dict[str, NDArray], F: float) -> tuple[NDArray, ...]:
     return tuple(pick(mats[f"{n}_e"]) + F * pick(mats[f"{n}_g"]) for n in "ABCD")
 
 
+def _continuous_affine(art: ControllerArtifact) -> bool:
+    """True when every segment holds the same continuous K_e, K_g: one affine K(F_x) (the export may add
+    knots for the discrete schedule and the anti-windup gain alone, ``synthesis.export``)."""
+    def same(M: NDArray, s: int) -> bool:  # to round-off: the knots in between are means of their neighbours
+        return bool(np.allclose(M[s], M[0], rtol=1e-9, atol=1e-12 * float(np.abs(M).max())))
+
+    return all(same(getattr(art, k), s) for k in _CONT_KEYS for s in range(1, art.n_segments))
+
+
+def _scaled_controller(K: tuple, omega_0: float, y_scale: float) -> tuple[NDArray, ...]:
+    """A physical controller in the synthesis' scaled units (s = omega_0 s~, y~ = y / y_scale)."""
+    Ak, Bk, Ck, Dk = K
+    r = math.sqrt(omega_0)
+    return Ak / omega_0, Bk * y_scale / r, Ck / r, Dk * y_scale
+
+
+def _peeled(mats: dict[str, NDArray], w_i: float) -> dict[str, NDArray]:
+    """The :func:`_at` matrices of K' from those of K = F_i K' (``synthesis.integral.peel`` per segment)."""
+    segs = [None] if mats["A_e"].ndim == 2 else list(range(mats["A_e"].shape[0]))
+    out: dict[str, list] = {f"{n}_{eg}": [] for n in "ABCD" for eg in "eg"}
+    for s in segs:
+        pick = (lambda M: M) if s is None else (lambda M, s=s: M[s])
+        for eg, w in (("e", w_i), ("g", 0.0)):  # K_e + F K_g = F_i K'(F): the load part has no w_i
+            for n, M in zip("ABCD", peel(*(pick(mats[f"{n}_{eg}"]) for n in "ABCD"), w)):
+                out[f"{n}_{eg}"].append(M)
+    res = {k: (v[0] if segs == [None] else np.stack(v)) for k, v in out.items()}
+    res["knots"] = mats["knots"]
+    return res
+
+
 def _scaled_loop(A, B, C, D, omega_0: float):
     r = math.sqrt(omega_0)
     A, B, C = A / omega_0, B / r, C / r
@@ -121,6 +157,86 @@ def _discrete_closed_loop_radius(plant_nopade, Kd: tuple, Ts: float, F: float) -
     return float(np.abs(np.linalg.eigvals(np.vstack([top, mid, bot]))).max())
 
 
+#: ``max_frozen_hinf_discrete`` may exceed gamma by this fraction: the ZOH loop is not the
+#: continuous design problem (the hold's phase, the delay as one whole sample of computation, the
+#: Pade model gone), and the issue that asked for it set 5 %.
+DISCRETE_HINF_RTOL = 0.05
+
+
+def discrete_weighted_hinf(design: DesignParams, Kd: tuple, Ts: float, F: float) -> float:
+    """H-inf norm of the sampled weighted closed loop of one channel at load F (inf if unstable).
+
+    The plant (``design``'s, built here without the Pade model) is ZOH-discretised at Ts on u and d;
+    the controller output computed at sample k is applied over [t_k+1, t_k+2) (one sample of
+    computation delay + the hold's half sample: the paper's 1.5 samples). The weights are frequency-
+    domain specifications, not hardware, so they are Tustin-discretised (their frequency response
+    kept): a ZOH'd W_n would turn its 75x high-frequency gain on a staircase input into a
+    differentiator and report norms ~1000x the continuous ones (measured). States
+    ``[x_p, u_applied, x_Wn, x_Wy, x_Wr, x_K]``; python-control's norm (SLICOT AB13DD, discrete).
+    """
+    plant = build_plant(design.model.replace(pade_order=0), n_channels=1)
+    w = design.weights
+    A = plant.A(F)
+    n = A.shape[0]
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n], M[:n, n:n + 1], M[:n, n + 1:] = A, plant.B_d * w.W_d, plant.B_u
+    E = scipy.linalg.expm(M * Ts)
+    Phi, Gd, Gu = E[:n, :n], E[:n, n:n + 1], E[:n, n + 1:]
+    Cyt, Cy = plant.C_yt, plant.C_y
+    wn, wy, wr = (tustin(s_.A, s_.B, s_.C, s_.D, Ts) if s_ is not None else None for s_ in (W_n(w), W_y(w), W_r(w)))
+    Ad, Bd, Cd, Dd = Kd
+    sizes = [n, 1, wn[0].shape[0], wy[0].shape[0], 0 if wr is None else wr[0].shape[0], Ad.shape[0]]
+    o = np.cumsum([0] + sizes)
+    sl = [slice(o[i], o[i + 1]) for i in range(6)]
+    p, ua, xn, xy, xr, xk = sl
+    N = int(o[-1])
+    # y = Cy x_p + n, n = Cn x_n + Dn n_w; u_k = Cd x_K + Dd y_k
+    Y = np.zeros((1, N)); Y[:, p] = Cy; Y[:, xn] = wn[2]
+    Yw = np.array([[0.0, wn[3][0, 0]]])                       # y's direct part from w = [d_w, n_w]
+    A_cl = np.zeros((N, N)); B_cl = np.zeros((N, 2))
+    A_cl[p, p], A_cl[p, ua], B_cl[p, 0:1] = Phi, Gu, Gd
+    A_cl[ua] = Dd @ Y; A_cl[ua, xk] += Cd; B_cl[ua] = Dd @ Yw
+    A_cl[xn, xn], B_cl[xn, 1:2] = wn[0], wn[1]
+    A_cl[xy, xy], A_cl[xy, p] = wy[0], wy[1] @ Cyt
+    A_cl[xk] = Bd @ Y; A_cl[xk, xk] += Ad; B_cl[xk] = Bd @ Yw
+    n_z = 2 if wr is None else 3
+    C_cl = np.zeros((n_z, N))
+    C_cl[0, xy], C_cl[0, p] = wy[2][0], (wy[3] @ Cyt)[0]     # W_y y_t
+    C_cl[1, ua] = w.W_u                                       # W_u u (applied)
+    if wr is not None:                                        # W_r u
+        A_cl[xr, xr], A_cl[xr, ua] = wr[0], wr[1]
+        C_cl[2, xr], C_cl[2, ua] = wr[2][0], wr[3][0, 0]
+    if np.abs(np.linalg.eigvals(A_cl)).max() >= 1.0:
+        return math.inf
+    return float(control.norm(control.ss(A_cl, B_cl, C_cl, np.zeros((n_z, 2)), Ts), "inf", tol=HINF_RTOL,
+                              print_warning=False))
+
+
+def split_discrete_channels(art: ControllerArtifact) -> Callable[[float], list[tuple[NDArray, ...]]]:
+    """``F -> [(Ad, Bd, Cd, Dd) of y, of z]`` for a block-diagonal 2x2 artifact (see :func:`split_channels`)."""
+    h = art.n_states // 2
+
+    def at(F: float) -> list[tuple[NDArray, ...]]:
+        Ad, Bd, Cd, Dd = art.discrete_at(F)
+        return [(Ad[:h, :h], Bd[:h, :1], Cd[:1, :h], Dd[:1, :1]), (Ad[h:, h:], Bd[h:, 1:], Cd[1:, h:], Dd[1:, 1:])]
+    return at
+
+
+def _loop_weighted_mismatch(plant_np, delay_s: float, dK: NDArray, Kc: NDArray, f_hz: NDArray, F: float) -> float:
+    """Largest sigma_max(dK P (I - K_c P)^-1) over f: the share of the small-gain stability margin of the
+    frozen loop (u = K y, y = P u, P with the exact delay ``delay_s``) that the discretisation error dK uses.
+
+    Below 1 the discrete controller cannot destabilise a loop the continuous one stabilises; unlike the
+    relative error ||dK|| / ||K_c|| it stays well posed at a zero of K_c (a notch, where |K_c| -> 0).
+    """
+    w = 2 * np.pi * f_hz
+    Cy, Bu = plant_np.C_y, plant_np.B_u
+    P = freqresp(plant_np.A(F), Bu, Cy, np.zeros((Cy.shape[0], Bu.shape[1])), w)
+    P = P * np.exp(-1j * w * delay_s)[:, None, None]
+    loop = P @ np.linalg.inv(np.eye(Bu.shape[1]) - Kc @ P)  # P (I - K_c P)^-1
+    return float(np.linalg.norm(dK @ loop, ord=2, axis=(1, 2)).max())
+
+
 def _controller_freqresp_discrete(Kd: tuple, f_hz: NDArray, Ts: float) -> NDArray:
     Ad, Bd, Cd, Dd = Kd
     z = np.exp(1j * 2 * np.pi * f_hz * Ts)
@@ -140,7 +256,7 @@ def _lti_gamma(v: Vertex, omega_0: float, y_scale: float, T: NDArray) -> float:
 def lti_vertex_gammas(design: DesignParams, F_x_min: float, F_x_max: float,
                       omega_0: float = 2 * math.pi * 400.0) -> tuple[float, float]:
     """python-control ``hinfsyn`` gamma of the one-channel weighted plant at both vertices (cached)."""
-    gp1 = build_generalized_plant(design, 1)
+    gp1 = build_generalized_plant(design, 1, augmented=False)  # bounds for any K, F_i K' included
     y_scale = float(np.abs(gp1.D21).max())
     T, _ = balanced_truncation_transform(gp1.at(F_x_min).scaled(omega_0, y_scale))
     return tuple(_lti_gamma(gp1.at(F), omega_0, y_scale, T) for F in (F_x_min, F_x_max))
@@ -159,7 +275,7 @@ def _preconditioned(loops: list[tuple], P: NDArray) -> list[tuple] | None:
 #: What an artifact that predates a parameter key was synthesised with: the behaviour of the code
 #: before the key was added (design_model_fit arrived with the default 0, the paper's projection,
 #: and became 1 later). Model keys only; ``weights.*`` keys have kept their defaults so far.
-VALUES_BEFORE_KEY: dict[str, float | int] = {"design_model_fit": 0}
+VALUES_BEFORE_KEY: dict[str, float | int] = {"design_model_fit": 0, "weights.I_fc_hz": 0.0}
 
 
 def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]:
@@ -173,8 +289,9 @@ def params_differing(art: ControllerArtifact, design: DesignParams) -> list[str]
         return {**d.model.to_dict(), **{f"weights.{k}": v for k, v in d.weights.to_dict().items()}}
 
     params = art.meta.get("params", {})
-    recorded = {**{k: v for k, v in VALUES_BEFORE_KEY.items() if k not in params},
-                **params, **{f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}}
+    weights = {f"weights.{k}": v for k, v in art.meta.get("weights", {}).items()}
+    recorded = {**{k: v for k, v in VALUES_BEFORE_KEY.items() if k not in params and k not in weights},
+                **params, **weights}
     now, default = flat(design), flat(DesignParams())
     return sorted(k for k in set(recorded) | set(now) if recorded.get(k) != now.get(k)
                   and not (k not in recorded and k in default and now.get(k) == default[k]))
@@ -197,7 +314,8 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     loads = np.linspace(art.F_x_min, art.F_x_max, n_loads)
     channels = split_channels(art)
     n_ch = 1 if channels is not None else 2
-    gp = build_generalized_plant(design, n_ch)
+    # K = F_i K' (synthesis.integral) is checked as one controller against the plant without F_i
+    gp = build_generalized_plant(design, n_ch, augmented=False)
     ctrl = channels[0] if channels is not None else _whole(art)
     identical = channels is not None and all(np.array_equal(channels[0][k], channels[1][k]) for k in channels[0])
     out: dict[str, Any] = {"gamma": art.gamma, "n_loads": n_loads, "F_x_range_N": [art.F_x_min, art.F_x_max],
@@ -233,9 +351,24 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     radii = [_discrete_closed_loop_radius(plant_np, art.discrete_at(F), art.Ts, F) for F in loads]
     out["stable_discrete"] = bool(max(radii) < 1.0)
     out["discrete_spectral_radius_max"] = float(max(radii))
+    # the weighted closed loop that runs: ZOH generalised plant (no Pade, the delay as one sample of
+    # computation) with the discrete controller; per channel like the frozen continuous norms
+    dchannels = split_discrete_channels(art) if channels is not None else None
+    dnorms = []
+    for i, F in enumerate(loads):
+        if dchannels is None:  # a coupled 2x2 controller: no one-channel weighted loop to check
+            break
+        Kds = dchannels(F)
+        dnorms.append(max(discrete_weighted_hinf(design, Kd, art.Ts, F) for Kd in (Kds[:1] if identical else Kds)))
+        if i % 10 == 0:
+            say(f"discrete H-inf norms: {i + 1}/{n_loads}", 0.5 + 0.1 * i / n_loads)
+    out["frozen_hinf_discrete"] = [{"load_N": float(F), "hinf": float(h)} for F, h in zip(loads, dnorms)]
+    out["max_frozen_hinf_discrete"] = float(max(dnorms)) if dnorms else math.nan
+    out["discrete_hinf_rtol"] = DISCRETE_HINF_RTOL
     # --- discretisation mismatch and controller poles ---
     f = np.geomspace(1.0, f_max_hz, 200)
     mismatch = 0.0
+    mismatch_loop = 0.0
     poles_hz = 0.0
     ctrl_unstable = -math.inf
     for F in loads:
@@ -245,10 +378,13 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
         num = np.linalg.norm(Hd - Hc, ord=2, axis=(1, 2))
         den = np.linalg.norm(Hc, ord=2, axis=(1, 2))
         mismatch = max(mismatch, float((num / den).max()))
+        mismatch_loop = max(mismatch_loop, _loop_weighted_mismatch(plant_np, design.model.delay_samples * art.Ts,
+                                                                    Hd - Hc, Hc, f, F))
         ev = np.linalg.eigvals(Kc[0])
         poles_hz = max(poles_hz, float(np.abs(ev).max() / (2 * np.pi)))
         ctrl_unstable = max(ctrl_unstable, float(ev.real.max()))
     out["discretization_mismatch"] = mismatch
+    out["discretization_mismatch_loop"] = mismatch_loop
     out["discretization_f_max_hz"] = f_max_hz
     out["controller_poles_max_hz"] = poles_hz
     out["controller_max_real_part_rad_s"] = ctrl_unstable
@@ -285,7 +421,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     cert["kind"] = "rate-bounded (gridded)" if rate_bounded else "quadratic"
     if not out["stable_continuous"]:
         cert["error"] = "skipped: a frozen closed loop is unstable, no quadratic certificate can exist"
-    elif dm is not None and art.n_segments > 1 and not rate_bounded:
+    elif dm is not None and art.n_segments > 1 and not rate_bounded and not _continuous_affine(art):
         # a piecewise-affine closed loop is not affine in F_x: the two-vertex argument does not hold
         cert["error"] = "segmented artifact without a rate-bounded record (X_cl_1, grid): no certificate attempted"
     elif dm is not None:
@@ -294,27 +430,40 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
         W, V, X_cl = (np.asarray(dm[k], dtype=float) for k in ("W", "V", "X_cl"))
         w0, ys = float(dm["omega_0"]), float(dm["y_scale"])
         one = identical and W.shape[1] == build_generalized_plant(design, 1).order
-        gp1 = build_generalized_plant(design, 1 if one else 2)
+        gp1 = build_generalized_plant(design, 1 if one else 2)  # augmented with F_i, as synthesised
         ctrl_c = ctrl if one else _whole(art)
+        w_i = integral_gain(design.weights)
+        if w_i is not None:  # the record is for K' on the plant with F_i: peel F_i off the artifact's K
+            ctrl_c = _peeled(ctrl_c, w_i)
         # quadratic: the two vertices; rate-bounded: the synthesis grid (normalised loads)
         lams = np.asarray(dm["grid"], dtype=float) if rate_bounded else np.array([0.0, 1.0])
         loads_N = [art.F_x_min + float(lam) * (art.F_x_max - art.F_x_min) for lam in lams]
         loops = []
         for F in loads_N:
-            v = gp1.at(F).scaled(w0, ys)
-            vd = v.projected(W, V)
-            Ak, Bk, Ck, Dk = _at(ctrl_c, F)
-            r = math.sqrt(w0)
-            loops.append(closed_loop(vd, Ak / w0, Bk * ys / r, Ck / r, Dk * ys))
+            vd = gp1.at(F).scaled(w0, ys).projected(W, V)
+            loops.append(closed_loop(vd, *_scaled_controller(_at(ctrl_c, F), w0, ys)))
         if X_cl.shape != loops[0][0].shape:
             cert["error"] = f"recorded X_cl has shape {X_cl.shape}, closed loop has {loops[0][0].shape}"
         else:
             if rate_bounded:
-                # X_cl(lam) = X_cl + lam (X_cl_1 - X_cl), dX_cl/dt = +-rate (X_cl_1 - X_cl), on the grid only
+                # X_cl(lam) = X_cl + lam (X_cl_1 - X_cl), dX_cl/dt = +-rate (X_cl_1 - X_cl), on the grid
                 rate = float(dm["rate_scaled"])
                 P1 = np.asarray(dm["X_cl_1"], dtype=float) - X_cl
                 res_rec = brl_rate_residual(loops, lams, X_cl, P1, g_cert, rate)
                 cert.update(load_rate_N_per_s=dm.get("load_rate_N_per_s"), grid_N=loads_N)
+                # and between the grid loads, where the schedule is used too: DENSE_GRID_FACTOR x as many
+                # loads, the grid's midpoints and quarter points among them
+                dense = np.linspace(0.0, 1.0, DENSE_GRID_FACTOR * (len(lams) - 1) + 1)
+                dense_loops = [closed_loop(gp1.at(art.F_x_min + float(lam) * (art.F_x_max - art.F_x_min))
+                                           .scaled(w0, ys).projected(W, V),
+                                           *_scaled_controller(_at(ctrl_c, art.F_x_min + float(lam)
+                                                                   * (art.F_x_max - art.F_x_min)), w0, ys))
+                               for lam in dense]
+                res_dense = [brl_rate_residual([lp], [lam], X_cl, P1, g_cert, rate)
+                             for lp, lam in zip(dense_loops, dense)]
+                k = int(np.argmax(res_dense))
+                cert.update(dense_grid_points=len(dense), dense_grid_residual=float(res_dense[k]),
+                            dense_grid_worst_load_N=float(art.F_x_min + dense[k] * (art.F_x_max - art.F_x_min)))
                 centre = X_cl + 0.5 * P1  # X_cl(1/2): the fresh LMI runs where it is I
                 fresh = functools.partial(brl_rate_certificate, grid=lams, gamma=g_cert, rate=rate)
             else:
@@ -340,8 +489,10 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     out["certificate"] = cert
     out["seconds_certificate"] = time.perf_counter() - t0
     out["seconds"] = time.perf_counter() - t_all
+    # NaN (a coupled 2x2 controller, not checked) compares False: not certified
+    out["discrete_certified"] = bool(out["max_frozen_hinf_discrete"] <= art.gamma * (1 + DISCRETE_HINF_RTOL))
     out["passed"] = bool(out["max_frozen_hinf"] <= art.gamma * (1 + 1e-3) and out["stable_continuous"]
-                         and out["stable_discrete"] and out["certified"])
+                         and out["stable_discrete"] and out["discrete_certified"] and out["certified"])
     say("verification done", 1.0)
     return out
 

@@ -140,11 +140,12 @@ class PlantProcess:
     """The paced plant of this module in its own process."""
 
     def __init__(self, endpoint: str, out: Path, rate_hz: float = 5000.0, duration_s: float = 3.0,
-                 bad_every: int = 0, y_amp_V: float = 0.01) -> None:
+                 bad_every: int = 0, y_amp_V: float = 0.01, freeze: str = "none", freeze_after_s: float = 0.0) -> None:
         self.out = out
         self.proc = subprocess.Popen([sys.executable, __file__, "plant", "--bind", endpoint, "--out", str(out),
                                       "--rate", str(rate_hz), "--duration", str(duration_s),
-                                      "--bad-every", str(bad_every), "--y-amp", str(y_amp_V)],
+                                      "--bad-every", str(bad_every), "--y-amp", str(y_amp_V),
+                                      "--freeze", freeze, "--freeze-after", str(freeze_after_s)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         line = self.proc.stdout.readline()  # "bound" once the socket is bound
         if not line.startswith("bound"):
@@ -191,8 +192,12 @@ def _plant_main(a: argparse.Namespace) -> int:
         dt = t_k - time.monotonic()
         if dt > 0:
             time.sleep(dt)
-        F = 2500.0 + 1000.0 * math.sin(2 * math.pi * 0.5 * k * period)
-        y = (a.y_amp * math.sin(2 * math.pi * 7.0 * k * period), a.y_amp * math.cos(2 * math.pi * 5.0 * k * period))
+        F_new = 2500.0 + 1000.0 * math.sin(2 * math.pi * 0.5 * k * period)
+        y_new = (a.y_amp * math.sin(2 * math.pi * 7.0 * k * period), a.y_amp * math.cos(2 * math.pi * 5.0 * k * period))
+        # a broken loop on demand: from --freeze-after on, the strain channel y or the load cell holds its value
+        frozen = a.freeze != "none" and k * period >= a.freeze_after
+        F = F if frozen and a.freeze == "F" else F_new
+        y = (y[0], y_new[1]) if frozen and a.freeze == "y" else y_new
         frame = pack_sensor(SensorFrame(seq=k, t_send_ns=time.monotonic_ns(), F_x_N=F, y_V=y))
         if a.bad_every and k % a.bad_every == a.bad_every - 1:
             kind = BAD_KINDS[bad % len(BAD_KINDS)]
@@ -244,4 +249,6 @@ if __name__ == "__main__":
     pp.add_argument("--duration", type=float, default=3.0)
     pp.add_argument("--bad-every", type=int, default=0)
     pp.add_argument("--y-amp", type=float, default=0.01)
+    pp.add_argument("--freeze", choices=["none", "y", "F"], default="none")
+    pp.add_argument("--freeze-after", type=float, default=0.0)
     sys.exit(_plant_main(p.parse_args()))

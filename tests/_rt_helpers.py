@@ -23,7 +23,7 @@ def main(sensor_ep: str, actuator_ep: str, artifact: str, n: int, out: str) -> i
 
     from rt_core.artifact import ControllerArtifact
     from rt_core.controller import DEFAULT_U_LIMIT_V
-    from rt_core.kernel import reference_step
+    from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ, reference_step, schedule_alpha
     from rt_core.protocol import PROTOCOL_VERSION, SensorFrame, pack_sensor, unpack_actuator
 
     art = ControllerArtifact.load(artifact)
@@ -51,13 +51,18 @@ def main(sensor_ep: str, actuator_ep: str, artifact: str, n: int, out: str) -> i
     time.sleep(0.05)  # the bound side attaches its pipe just after its own half of the handshake
     rng = np.random.default_rng(0)
     x_ref = np.zeros(art.n_states)
+    # the loop's controller schedules on the low-passed load (rt_core.kernel, default corner)
+    alpha = schedule_alpha(float(art.meta.get("scheduling_lowpass_hz", DEFAULT_SCHED_LOWPASS_HZ)), art.Ts)
+    F_s = None
     res: dict = {"answers": 0, "seq_ok": True, "max_rel_err": 0.0, "statuses": []}
 
     def exchange(seq: int, F: float, y: tuple[float, float]):
-        nonlocal x_ref
+        nonlocal x_ref, F_s
         tx.send(pack_sensor(SensorFrame(seq=seq, t_send_ns=seq * 1000, F_x_N=F, y_V=y)))
         a = unpack_actuator(rx.recv())
-        x_ref, u_ref, st = reference_step(art, x_ref, np.array(y), F, u_limit)
+        if np.all(np.isfinite([F, *y])):  # the kernel leaves F_s alone on a non-finite input
+            F_s = F if F_s is None else F_s + alpha * (F - F_s)
+        x_ref, u_ref, st = reference_step(art, x_ref, np.array(y), F if F_s is None else F_s, u_limit)
         res["answers"] += 1
         res["seq_ok"] &= a.seq == seq and a.t_sensor_ns == seq * 1000
         scale = max(float(np.max(np.abs(u_ref))), 1.0)
@@ -65,8 +70,11 @@ def main(sensor_ep: str, actuator_ep: str, artifact: str, n: int, out: str) -> i
         res["statuses"].append([int(a.status), int(st)])
         return a
 
+    # loads held for 100 samples, beyond both ends of the range and inside, so that the scheduling
+    # filter's output (the clamped one) crosses the range's ends
+    loads = np.resize(np.repeat([6000.0, 2500.0, 0.0, 4000.0], 100), n)
     for k in range(n):
-        exchange(k, float(rng.uniform(200.0, 5200.0)), tuple(float(v) for v in 0.1 * rng.standard_normal(2)))
+        exchange(k, float(loads[k] + rng.standard_normal()), tuple(float(v) for v in 0.1 * rng.standard_normal(2)))
     # malformed frames: no answer for size, magic, version ...
     good = pack_sensor(SensorFrame(seq=n, t_send_ns=0, F_x_N=1000.0, y_V=(0.0, 0.0)))
     tx.send(good[:20])

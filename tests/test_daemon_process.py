@@ -239,6 +239,34 @@ def test_fuzzed_commands(rig):
     assert r1 <= 3 * r0 + MISS_RATE_ABS_SLACK
 
 
+@pytest.mark.parametrize("freeze", ["y", "F"])
+def test_a_frozen_sensor_ends_in_0V_a_fault_and_a_counted_cause(rig, freeze):
+    """Issue 14 (broken loop): the strain signal frozen, or the load cell stuck, while active."""
+    from rt_core.kernel import DEFAULT_STUCK_SAMPLES
+    from rt_core.status import StepStatus
+
+    c = rig["client"]
+    assert c("status")["state"] == "inactive"
+    before = c("status")["counters"]["sensor_faults"]
+    p = _plant(rig, f"freeze_{freeze}", duration_s=1.5, y_amp_V=0.05, freeze=freeze, freeze_after_s=0.5)
+    _wait_cycles(c, c("status")["counters"]["cycles"] + 500)
+    assert c("activate")["ok"]
+    res = p.result()
+    s = c("status")
+    assert s["state"] == "error" and s["fault"]["fault"] == "sensor", s
+    assert s["counters"]["sensor_faults"] == before + 1
+    bit = StepStatus.SENSOR_STUCK if freeze == "y" else StepStatus.LOAD_STUCK
+    flagged = np.flatnonzero(res["status"] & int(bit))
+    assert flagged.size >= 1
+    k0 = int(flagged[0])
+    seq = res["seq"]
+    # flagged once the input has repeated DEFAULT_STUCK_SAMPLES times after the freeze at seq 2500
+    assert seq[k0] == round(0.5 * 5000) + DEFAULT_STUCK_SAMPLES - 1 or seq[k0] == round(0.5 * 5000) + DEFAULT_STUCK_SAMPLES
+    assert np.all(np.abs(res["u"][:k0]) <= 2.5 + 1e-12)  # bounded by the limit before
+    assert np.all(res["u"][k0 + 1:] == 0.0) and len(res["u"]) > k0 + 100  # and 0 V from the next frame on
+    assert c("reset") == {"ok": True, "state": "inactive"}
+
+
 def test_watchdog_when_emulator_killed(rig):
     c = rig["client"]
     assert c("status")["state"] == "inactive"

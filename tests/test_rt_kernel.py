@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from numba import njit
 
 from rt_core.artifact import ControllerArtifact, random_artifact
 from rt_core.controller import DEFAULT_U_LIMIT_V, Controller
-from rt_core.kernel import make_limits, pack_matrices, reference_step, step_kernel, work_size
+from rt_core.kernel import make_limits, new_work, pack_matrices, reference_step, step_kernel
 from rt_core.status import StepStatus
 
 #: relative agreement of compiled and numpy steps; the issue's figure. Both evaluate the same sums in
@@ -26,7 +28,7 @@ def _assert_close(got, ref):
 
 def _kernel_state(art: ControllerArtifact, u_limit_V: float):
     return (pack_matrices(art), make_limits(art.F_x_min, art.F_x_max, u_limit_V, art.knots[1:-1]), np.zeros(art.n_states),
-            np.zeros(art.n_u), np.zeros(work_size(art.n_states, art.n_u)))
+            np.zeros(art.n_u), new_work(art.n_states, art.n_u, art.n_y))
 
 
 @pytest.mark.parametrize("n_states, seed, anti_windup, block, segments", [
@@ -57,7 +59,7 @@ def test_clamping_uses_the_range_end_and_flags():
         mats, lims, x, u, work = _kernel_state(art, 100.0)
         x[:] = 0.1
         s = step_kernel(mats, lims, x, np.array([0.2, -0.1]), F, u, work)
-        x2, u2, w2 = (np.full(6, 0.1), np.zeros(2), np.zeros(work_size(6, 2)))
+        x2, u2, w2 = (np.full(6, 0.1), np.zeros(2), new_work(6, 2))
         s2 = step_kernel(mats, lims, x2, np.array([0.2, -0.1]), F_end, u2, w2)
         assert s == StepStatus.FX_CLAMPED and s2 == StepStatus.OK
         np.testing.assert_array_equal(u, u2)
@@ -192,9 +194,48 @@ def test_controller_u_limit_defaults(tmp_path):
         Controller(without, u_limit_V=-1.0)
 
 
+#: the scheduling filter's peak rate on the paper's noisy step may use at most this share of the
+#: synthesis' 1e5 N/s rate bound (issue 14: bound / 2); measured 0.44 with the 20 Hz default
+SCHED_RATE_SHARE_MAX = 0.5
+
+
+def test_scheduling_filter_limits_the_rate_of_a_noisy_step_and_matches_its_reference():
+    from hil.profiles import step_profile
+    from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ, schedule_alpha, schedule_filter_reference
+
+    art = random_artifact(4, seed=21, F_x_min=337.0, F_x_max=4300.0)
+    Ts = art.Ts
+    prof = step_profile()
+    t = np.arange(0.0, prof.duration_s, Ts)
+    F = np.array([float(np.ravel(prof.evaluate(tt))[0]) for tt in t])
+    F_meas = F + np.random.default_rng(3).standard_normal(F.size)  # the load cell's 1 N rms
+    raw_peak = float(np.abs(np.diff(F_meas)).max() / Ts)
+    c = Controller(art)  # the default corner
+    assert c.sched_lowpass_hz == DEFAULT_SCHED_LOWPASS_HZ
+    F_s = np.empty_like(F)
+    for k, f in enumerate(F_meas):
+        c.step([0.0, 0.0], f)
+        F_s[k] = c.scheduling_load_N
+    # the compiled filter is the documented one, to rounding
+    np.testing.assert_allclose(F_s, schedule_filter_reference(F_meas, schedule_alpha(DEFAULT_SCHED_LOWPASS_HZ, Ts)),
+                               rtol=1e-12)
+    peak = float(np.abs(np.diff(F_s)).max() / Ts)
+    assert raw_peak > 0.6e5  # the raw signal is the problem the filter is for (7.2e4 N/s measured)
+    assert peak <= SCHED_RATE_SHARE_MAX * 1e5, peak
+    assert F_s[-1] == pytest.approx(F[-1], abs=10.0)  # and it follows the load
+    c.reset()
+    assert math.isnan(c.scheduling_load_N)
+    c.step([0.0, 0.0], 2050.0)
+    assert c.scheduling_load_N == 2050.0  # a restarted filter takes the first load as it is
+    with pytest.raises(ValueError, match=r"scheduling low-pass: expected 0 \(off\) or a corner in"):
+        Controller(art, sched_lowpass_hz=1e5)
+    with pytest.raises(ValueError, match="sched_lowpass_hz: expected a number in Hz"):
+        Controller(art, sched_lowpass_hz="20")
+
+
 def test_controller_step_state_reset_and_status():
     art = random_artifact(8, seed=12)
-    c = Controller(art)
+    c = Controller(art, sched_lowpass_hz=0.0)  # the raw load schedules: the reference's convention
     out = np.zeros(2)
     u1 = c.step([0.1, 0.2], 2500.0)
     x1 = c.state
@@ -227,7 +268,7 @@ def test_make_limits_rejects_knots_outside_or_out_of_order():
         make_limits(337.0, 5000.0, 2.5, [6000.0])
     with pytest.raises(ValueError, match="interior knots"):
         make_limits(337.0, 5000.0, 2.5, [3000.0, 2000.0])
-    assert make_limits(337.0, 5000.0, 2.5, [2000.0]).tolist() == [337.0, 5000.0, 2.5, 2000.0]
+    assert make_limits(337.0, 5000.0, 2.5, [2000.0]).tolist() == [337.0, 5000.0, 2.5, 1.0, 0.0, 2000.0]
 
 
 def test_more_knots_than_segments_never_reads_past_the_last_segment():
@@ -239,3 +280,45 @@ def test_more_knots_than_segments_never_reads_past_the_last_segment():
     xr, ur, _ = reference_step(art, np.full(4, 0.1), np.array([0.2, -0.1]), art.F_x_max, 10.0)
     _assert_close(x, xr)  # the last segment, as at F_x_max
     _assert_close(u, ur)
+
+
+#: the shipped default controller (an integrator in each output, unstable on its own: issue 14)
+DEFAULT_ARTIFACT_PATH = __import__("pathlib").Path(__file__).resolve().parent.parent / "rt_core" / "data" / "controller_default.npz"
+
+
+@pytest.mark.parametrize("broken", ["y frozen", "y disconnected", "load stuck"])
+def test_a_broken_loop_stays_bounded_and_is_flagged(broken):
+    """What a rig sees when the loop breaks (issue 14): outputs within the limit, the state bounded by
+    the anti-windup, and SENSOR_STUCK / LOAD_STUCK from the DEFAULT_STUCK_SAMPLES-th repeat on."""
+    from rt_core.kernel import DEFAULT_STUCK_SAMPLES
+
+    art = ControllerArtifact.load(DEFAULT_ARTIFACT_PATH)
+    c = Controller(art)
+    rng = np.random.default_rng(5)
+    live, dead = 1000, 5000  # 0.2 s closed-loop-like inputs, then 1 s broken
+    y_frozen = np.array([0.02, -0.01])  # V: a strain amplifier stuck at an offset
+    us, xs, sts = [], [], []
+    for k in range(live + dead):
+        y = 1e-3 * rng.standard_normal(2)
+        F = 2500.0 + rng.standard_normal()
+        if k >= live:
+            if broken == "y frozen":
+                y = y_frozen
+            elif broken == "y disconnected":
+                y = np.zeros(2)
+            else:
+                F = 2500.125
+        us.append(c.step(y, F))
+        xs.append(float(np.abs(c.state_array).max()))
+        sts.append(int(c.last_status))
+    u, x, st = np.array(us), np.array(xs), np.array(sts)
+    bit = StepStatus.LOAD_STUCK if broken == "load stuck" else StepStatus.SENSOR_STUCK
+    flagged = np.flatnonzero(st & int(bit))
+    # the broken value arrives at sample `live` and repeats from live + 1 on
+    assert flagged.size and flagged[0] == live + DEFAULT_STUCK_SAMPLES, flagged[:3]
+    assert np.all(st[flagged[0]:] & int(bit))           # and it stays flagged
+    assert not np.any(st[:live] & (int(StepStatus.SENSOR_STUCK) | int(StepStatus.LOAD_STUCK)))
+    assert np.all(np.isfinite(u)) and np.abs(u).max() <= c.u_limit_V
+    assert np.all(np.isfinite(x))
+    # bounded, not growing: the last 0.2 s reach no further than the 0.4 s before them
+    assert x[-1000:].max() <= 1.001 * x[-3000:-1000].max() + 1e-9

@@ -26,7 +26,7 @@ from synthesis.genplant import build_generalized_plant
 from synthesis.lmi import (SolverChoice, brl_residual, closed_loop, reconstruct_vertex, rs_balancing, rs_residual,
                            solve_rs)
 from synthesis.model.lti import freqresp
-from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams
+from synthesis.params import DesignParams, ModelParams, ParameterError, WeightParams, load_params
 from synthesis.verify import hinf_norm, params_differing, verify_artifact
 from synthesis.weights import W_r, weight_eq46
 
@@ -60,12 +60,13 @@ def paper_design() -> DesignParams:
     """The paper's problem exactly: one-mode design model, vertices 337 and 5000 N, the weights of
     Table 1 without our roll-off weight. The LMI machinery tests compare against hinfsyn on it."""
     return DesignParams(model=ModelParams(design_modes=1, design_model_fit=0, F_x_max=5000.0),
-                        weights=WeightParams(W_y_fc_hz=400.0, W_r_p=0))
+                        weights=WeightParams(W_y_fc_hz=400.0, W_r_p=0, W_y_a=1e-3, I_fc_hz=0.0))
 
 
 @pytest.fixture(scope="module")
 def quadratic_design() -> DesignParams:
-    return DesignParams(model=ModelParams(design_model_fit=0))
+    """What rt_core/data/controller_quadratic.npz was synthesised from (examples/paper_quadratic.toml)."""
+    return load_params(PAPER_QUADRATIC_TOML)
 
 
 @pytest.fixture(scope="module")
@@ -134,17 +135,17 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
     quadratic = ControllerArtifact.load(QUADRATIC_ARTIFACT)
     assert params_differing(quadratic, quadratic_design) == []
-    assert params_differing(quadratic, DesignParams()) == ["design_model_fit"]
+    assert params_differing(quadratic, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
     # an artifact older than a parameter key counts with the value the code had before the key
     # (design_model_fit arrived as 0, the paper's projection), else with the key's default
     params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
     fields = {k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__ if k != "sha256"}
     predating = ControllerArtifact(**{**fields, "meta": {**quadratic.meta, "params": params}})
     assert params_differing(predating, quadratic_design) == []
-    assert params_differing(predating, DesignParams()) == ["design_model_fit"]
+    assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
     # an artifact that records no parameters at all predates design_model_fit too
     bare = ControllerArtifact(**{**fields, "meta": {k: v for k, v in quadratic.meta.items() if k != "params"}})
-    assert params_differing(bare, DesignParams()) == ["design_model_fit"]
+    assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
     assert params_differing(bare, quadratic_design) == []
 
 

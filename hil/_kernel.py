@@ -603,7 +603,7 @@ def _rt_core_step_sha256() -> str:
 #: beside an up-to-date lock-step loop. So the loop is cached only while those sources hash to this
 #: value; otherwise it is compiled per process (correct, ~6 s). tests/test_hil_cosim.py fails when the
 #: pin is stale; updating it edits this file, which invalidates the cache.
-RT_CORE_STEP_SHA256 = "7d064a7d321e9db3c0b3dd64e54047f035378a2eb0da3e68c6b46ac550bf5c9b"
+RT_CORE_STEP_SHA256 = "9eb5bfe72883b185e8484e96f2f4bfebfabea0c6e1586a752e4581b4b88dfc21"
 COSIM_CACHED = _rt_core_step_sha256() == RT_CORE_STEP_SHA256
 
 

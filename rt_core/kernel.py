@@ -78,10 +78,11 @@ LIM_KNOTS = 5  # the interior knots from here on
 DEFAULT_STUCK_SAMPLES = 250
 
 #: Hz, the scheduling filter's default corner (runtime setting; an artifact's meta
-#: ``scheduling_lowpass_hz`` overrides it). Measured on the paper's step profile with 1 N rms load-cell
-#: noise: the filtered signal's peak rate is 4.4e4 N/s (raw 7.2e4), within half the synthesis' 1e5 N/s
-#: bound, for a lag of at most 346 N during the step's rise (docs/runtime.md "Scheduling filter").
-DEFAULT_SCHED_LOWPASS_HZ = 20.0
+#: ``scheduling_lowpass_hz`` overrides it). Measured on the paper's step with the default controller and
+#: the load cell's 1 N rms noise (docs/runtime.md "Scheduling filter"): the scheduling signal peaks at
+#: 3.35e4 N/s (raw 6.85e4), a third of the synthesis' 1e5 N/s bound, and the step's peak is 0.0147 mm
+#: (0.0172 / 0.0191 / 0.0233 mm at 15 / 20 Hz / no filter), for a lag of at most 530 N during the rise.
+DEFAULT_SCHED_LOWPASS_HZ = 10.0
 
 # Plain ints for the compiled code (numba reads module globals as constants).
 _OK = int(StepStatus.OK)

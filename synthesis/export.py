@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from rt_core.artifact import FORMAT_VERSION, ControllerArtifact, schedule_through
+from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ
 from synthesis.discretize import anti_windup_gain, tustin
 from synthesis.gainsched import SynthesisResult
 from synthesis.integral import compose, integral_gain
@@ -157,6 +158,8 @@ def build_artifact(result: SynthesisResult, design: DesignParams, *, f_prewarp_h
         "convention": "u = K(F_x) y; y = [y_y, y_z] strain-amplifier voltages in V; u = [u_y, u_z] real-time "
                       "outputs in V before the reconstruction filter and the x G_pa amplifier; F_x in N",
         "discretization": method,
+        # the runtime's scheduling low-pass this controller was emulated and verified with (docs/runtime.md)
+        "scheduling_lowpass_hz": DEFAULT_SCHED_LOWPASS_HZ,
         "anti_windup": "x+ = Ad x + Bd y + Lw (u_applied - u); Lw = dual discrete LQR gain (Q = I, R = I) at each "
                        "knot (vertex), interpolated affinely between knots",
         "synthesis": _jsonable(result.summary()),

@@ -265,7 +265,9 @@ class WeightParams:
                                doc="output weight cut-off (the paper: 400 Hz; 200 Hz here, docs/synthesis.md)")
     # --- roll-off weight on u (our addition, docs/synthesis.md "Roll-off weight W_r") ---
     W_r_a: float = declare(100.0, "V", 0.0, lo_open=True, doc="roll-off weight: 1/|W_r(0)|")
-    W_r_b: float = declare(1.0 / 30.0, "V", 0.0, lo_open=True, doc="roll-off weight: 1/|W_r(inf)|")
+    W_r_b: float = declare(1.0 / 60.0, "V", 0.0, lo_open=True,
+                           doc="roll-off weight: 1/|W_r(inf)| (1/30 before the integral action; 1/60 doubles the roll-off "
+                               "against the larger gamma the integrator sets, docs/synthesis.md)")
     W_r_p: int = declare(2, "", 0, 8, integer=True,
                          doc="roll-off weight order (0: no roll-off weight, the paper's eq. 45 alone)")
     W_r_fc_hz: float = declare(60.0, "Hz", 0.0, lo_open=True,

@@ -172,14 +172,19 @@ def test_a_segmented_controller_runs_over_ipc_and_its_outputs_replay_from_the_re
     o = run_one(RunSpec("step", "active", tmp_path / "run", transport="ipc", controller=path, duration_s=SHORT_S))
     d = read_run(o.path).data
     F = d["F_x_meas_N"].astype(float)
+    from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ, schedule_alpha, schedule_filter_reference
+
     segs = {art.segment_of(f) for f in F}
     assert segs == {0, 1}
-    # lock-step: u_V[k+1] answers sensor frame k; replay the numpy reference on the recorded inputs
-    # (stored as float32, so the replay agrees to float32 rounding, far below the segments' difference)
+    # lock-step: u_V[k+1] answers sensor frame k; replay the numpy reference on the recorded inputs,
+    # scheduled on the runtime's low-passed load (rt_core.kernel.schedule_filter_reference; the
+    # inputs are stored as float32, so the replay agrees to float32 rounding, far below the segments'
+    # difference)
+    F_s = schedule_filter_reference(F, schedule_alpha(DEFAULT_SCHED_LOWPASS_HZ, art.Ts))
     x = np.zeros(art.n_states)
     err = 0.0
     for k in range(len(F) - 1):
-        x, u, _ = reference_step(art, x, d["y_V"][k].astype(float), F[k], 2.5)
+        x, u, _ = reference_step(art, x, d["y_V"][k].astype(float), F_s[k], 2.5)
         err = max(err, float(np.max(np.abs(u - d["u_V"][k + 1]))))
     assert err < 1e-4, err
     assert np.max(np.abs(d["u_V"])) > 1e-3  # the controller acted

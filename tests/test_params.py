@@ -14,6 +14,10 @@ ISSUE_KEYS = ("l_b r_b E_b rho_b l_ext b_ext E_ext rho_ext m_s k_s k_p Theta k_l
               "zeta_1 zeta_3 n_elements F_x_m F_x_min F_x_max G_pa G_sg f_s delay_samples pade_order").split()
 
 
+#: the roll-off weight's 1/|W_r(inf)|: 1/60 since the integral action (1/30 before, docs/synthesis.md)
+W_R_B_DEFAULT = 1 / 60
+
+
 def test_defaults_are_the_papers_values():
     p = ModelParams()
     assert (p.l_b, p.r_b, p.E_b, p.rho_b) == (400.0, 4.0, 71.0e3, 2.85e-3)
@@ -27,9 +31,11 @@ def test_defaults_are_the_papers_values():
     assert (p.f_s, p.delay_samples, p.pade_order) == (5000.0, 1.5, 2)
     w = WeightParams()
     assert (w.W_d, w.W_u, w.W_n_a, w.W_n_b, w.W_n_p, w.W_n_fc_hz) == (2.2, 1.0, 1600.0, 1 / 75, 4, 400.0)
-    # W_y's corner is 200 Hz (the paper: 400 Hz) and W_r is our addition (docs/synthesis.md)
-    assert (w.W_y_a, w.W_y_b, w.W_y_p, w.W_y_fc_hz) == (1e-3, 5.0, 1, 200.0)
-    assert (w.W_r_a, w.W_r_b, w.W_r_p, w.W_r_fc_hz) == (100.0, 1 / 30, 2, 60.0)
+    # W_y's corner is 200 Hz (the paper: 400 Hz) and its DC gain 1e4 (the paper: 1000, with the
+    # integrator I_fc_hz, issue 14); W_r is our addition (docs/synthesis.md)
+    assert (w.W_y_a, w.W_y_b, w.W_y_p, w.W_y_fc_hz) == (1e-4, 5.0, 1, 200.0)
+    assert (w.W_r_a, w.W_r_b, w.W_r_p, w.W_r_fc_hz) == (100.0, W_R_B_DEFAULT, 2, 60.0)
+    assert w.I_fc_hz == 10.0
 
 
 def test_every_issue_key_is_declared():

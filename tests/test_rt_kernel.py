@@ -195,7 +195,7 @@ def test_controller_u_limit_defaults(tmp_path):
 
 
 #: the scheduling filter's peak rate on the paper's noisy step may use at most this share of the
-#: synthesis' 1e5 N/s rate bound (issue 14: bound / 2); measured 0.44 with the 20 Hz default
+#: synthesis' 1e5 N/s rate bound (issue 14: bound / 2); measured 0.34 with the 10 Hz default
 SCHED_RATE_SHARE_MAX = 0.5
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from hil.cli import main as beamctl
-from rt_core.artifact import FORMAT_VERSION, ControllerArtifact
+from rt_core.artifact import schedule_through, FORMAT_VERSION, ControllerArtifact
 from synthesis.discretize import tustin
 from synthesis.export import DEFAULT_ARTIFACT, QUADRATIC_ARTIFACT, build_artifact
 from synthesis.gainsched import (SynthesisError, SynthesisOptions, _closed_loop_lyapunov, bisect_gamma, design_coordinates,
@@ -42,6 +42,9 @@ TUSTIN_REL_TOL = 1e-9
 # bounded-rate (1e5 N/s, 7 loads) on the FE-fitted design model and takes ~3 min, so the tests
 # of the LMI machinery use this one (~25 s) and the bounded-rate path is tested on a coarse grid.
 QUADRATIC = SynthesisOptions(load_rate_N_per_s=None)
+#: |L| at 1e-3 Hz and the step's loads, 1500 and 2050 N (issue 14's target for |L(0)|, which is infinite
+#: with the integrator; the paper's weights gave 11-15)
+DC_LOOP_GAIN_MIN = 100.0
 PAPER_QUADRATIC_TOML = Path(__file__).resolve().parent.parent / "examples" / "paper_quadratic.toml"
 #: the long numerical studies (each 0.5-2.5 min on the shared 2-core machine) run with BEAMCTL_FULL_TESTS=1,
 #: so that the suite stays under 10 minutes; the shipped artifacts' certificates, the LMI machinery on
@@ -350,6 +353,47 @@ def test_verify_rejects_a_destabilising_controller(tmp_path, quadratic_design, r
     assert not rep["stable_continuous"]
 
 
+def test_verify_rejects_a_mis_discretised_controller(design):
+    """The discrete certificate (issue 14): the same continuous K(F_x), its knots discretised by forward
+    Euler instead of Tustin, passes every continuous check and fails max_frozen_hinf_discrete."""
+    art = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    knots = art.knots
+    Ts = art.Ts
+    euler = []
+    for F in knots:
+        A, B, C, D = art.continuous_at(float(F))
+        euler.append((np.eye(A.shape[0]) + Ts * A, Ts * B, C, D))
+    parts = [schedule_through(knots, [k[i] for k in euler]) for i in range(4)]
+    fields = {k: getattr(art, k) for k in art.__dataclass_fields__ if k != "sha256"}
+    bad = ControllerArtifact(**{**fields, **{f"{n}d_{eg}": parts[i][j] for i, n in enumerate("ABCD")
+                                             for j, eg in enumerate("eg")}})
+    rep = verify_artifact(bad, design, n_loads=6, analysis_lmi=False)
+    assert rep["max_frozen_hinf"] <= bad.gamma * (1 + 1e-3) and rep["stable_continuous"] and rep["certified"]
+    assert not rep["discrete_certified"] and not rep["passed"]
+    assert not rep["max_frozen_hinf_discrete"] <= bad.gamma * (1 + 0.05)
+
+
+def test_the_default_controller_integrates_and_its_dc_loop_gain_is_large():
+    """Integral action (issue 14): an integrator in each output (K = F_i K', synthesis.integral), so the
+    loop gain against the truth plant exceeds 100 at the step's loads at 1e-3 Hz (and grows as 1/f)."""
+    from hil._linear import loop_gain
+    from hil.truth import build_truth_model
+    from synthesis.integral import integral_gain, peel
+    from synthesis.verify import split_channels
+
+    art = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    w_i = integral_gain(DesignParams().weights)
+    assert w_i is not None
+    ch = split_channels(art)[0]
+    for s in range(art.n_segments):  # the structure: the last state of each channel integrates v
+        peel(*(ch[f"{n}_e"][s] for n in "ABCD"), w_i)
+        peel(*(ch[f"{n}_g"][s] for n in "ABCD"), 0.0)
+    m = build_truth_model()
+    for F in (1500.0, 2050.0):
+        L = np.abs(loop_gain(m, art, F, np.array([1e-3, 1e-2]))[1])
+        assert L[0] >= DC_LOOP_GAIN_MIN and L[0] > 5 * L[1], (F, L)
+
+
 def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys):
     out = tmp_path / "k.npz"
     assert beamctl(["synthesize", "--params", str(PAPER_QUADRATIC_TOML), "--load-rate", "arbitrary",
@@ -363,7 +407,9 @@ def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys):
     assert ControllerArtifact.load(out).gamma == pytest.approx(ControllerArtifact.load(QUADRATIC_ARTIFACT).gamma,
                                                                rel=1e-3)
     keys = ("gamma", "max_frozen_hinf", "stable_continuous", "stable_discrete", "lti_vertex_gamma",
-            "conservatism", "certified", "quadratic_certificate", "discretization_mismatch", "controller_poles_max_hz")
+            "conservatism", "certified", "quadratic_certificate", "discretization_mismatch", "controller_poles_max_hz",
+            "max_frozen_hinf_discrete", "discrete_certified", "discretization_mismatch_loop", "disk_margin_min",
+            "disk_margins")
     # both shipped controllers pass every check (exit status 0 means passed); the default one with
     # --quick: its recorded bounded-rate certificate re-checked, without the ~2 min analysis LMI
     assert beamctl(["verify", str(DEFAULT_ARTIFACT), "--quick", "--loads", "50", "--json",
@@ -377,6 +423,9 @@ def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys):
     assert len(rep["frozen_hinf"]) == 50
     assert rep["conservatism"] >= 1.0          # no scheduled design can beat the LTI bounds
     assert rep["anti_windup_spectral_radius_max"] < 1.0
+    assert rep["discrete_certified"] and rep["max_frozen_hinf_discrete"] <= rep["gamma"] * 1.05
+    assert rep["certificate"]["dense_grid_points"] == 49 and math.isfinite(rep["certificate"]["dense_grid_residual"])
+    assert len(rep["disk_margins"]) == 50 and 0.0 <= rep["disk_margin_min"] < 2.0
     assert (tmp_path / "fig7_disturbance_response.png").read_bytes()[:4] == b"\x89PNG"
     assert beamctl(["verify", str(QUADRATIC_ARTIFACT), "--params", str(PAPER_QUADRATIC_TOML), "--loads", "20",
                     "--json"]) == 0

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-__all__ = ["tustin", "modal_tustin", "DiscreteAffine", "discretize_vertices", "anti_windup_gain", "anti_windup_spectral_radius",
+__all__ = ["tustin", "DiscreteAffine", "discretize_vertices", "anti_windup_gain", "anti_windup_spectral_radius",
            "affine_through"]
 
 
@@ -47,44 +47,6 @@ def tustin(A: NDArray, B: NDArray, C: NDArray, D: NDArray, Ts: float, f_prewarp_
     Bd = 2.0 / c * EB  # so that Cd (zI - Ad)^-1 Bd + Dd reproduces K_c at s = c (z-1)/(z+1)
     Cd = np.linalg.solve(E.T, C.T).T
     Dd = D + C @ EB / c
-    return Ad, Bd, Cd, Dd
-
-
-def modal_tustin(A: NDArray, B: NDArray, C: NDArray, D: NDArray, Ts: float, f_max_hz: float | None = None,
-                 cond_max: float = 1e10) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Tustin with every mode pre-warped at its own frequency: the discrete poles keep the continuous ones'
-    natural frequencies exactly (plain Tustin moves a pole at f to (1/(pi Ts)) atan(pi f Ts), 0.9 % low at 263
-    Hz, which is 6x the damping ratio of a lightly damped controller pole; measured on the default controller).
-
-    With ``A = V diag(lam) V^-1``, mode i uses ``c_i = |lam_i| / tan(|lam_i| Ts / 2)`` (``2 / Ts`` for
-    |lam_i| = 0 or for modes above ``f_max_hz``, default 0.4 f_s): the matrices of :func:`tustin` become
-    functions of A, so ``K_d(z) = sum_i K_i(c_i (z - 1)/(z + 1)) + D`` mode by mode; exact at DC and at
-    every mode's frequency. The state coordinates are unchanged (what the affine schedule needs).
-
-    Raises
-    ------
-    ValueError
-        When A's eigenvector matrix has a condition number above ``cond_max`` (not safely diagonalisable).
-    """
-    lam, V = np.linalg.eig(A)
-    cond = np.linalg.cond(V)
-    if not cond < cond_max:
-        raise ValueError(f"modal_tustin: eigenvector matrix condition {cond:.3g} above {cond_max:g}; use tustin()")
-    Vi = np.linalg.inv(V)
-    w = np.abs(lam)
-    f_top = 0.4 / Ts if f_max_hz is None else f_max_hz
-    warp = (w > 0) & (w < 2 * math.pi * f_top)
-    c = np.full(w.shape, 2.0 / Ts)
-    c[warp] = w[warp] / np.tan(w[warp] * Ts / 2)
-    E = 1.0 - lam / c
-
-    def fn(d: NDArray) -> NDArray:
-        return ((V * d[None, :]) @ Vi).real  # conjugate eigenvalues share c_i: the result is real
-
-    Ad = fn((1.0 + lam / c) / E)
-    Bd = fn(2.0 / (c * E)) @ B
-    Cd = C @ fn(1.0 / E)
-    Dd = D + C @ fn(1.0 / (c * E)) @ B
     return Ad, Bd, Cd, Dd
 
 

@@ -98,7 +98,8 @@ def test_roll_off_weight_rises_through_the_third_mode_band_and_can_be_switched_o
     f = np.array([0.0, 50.0, 150.0, 500.0, 800.0, 1e9])
     H = np.abs(freqresp(W.A, W.B, W.C, W.D, 2 * np.pi * f)[:, 0, 0])
     assert H[0] == pytest.approx(1 / w.W_r_a, rel=1e-9) and H[-1] == pytest.approx(1 / w.W_r_b, rel=1e-6)
-    assert H[1] < 0.3 and 1.0 < H[2] < 3.0 and H[3] > 10.0 and H[4] > 15.0   # the documented shape
+    # the documented shape (b = 1/60): 0.42 at 50 Hz, 3.5 at 150 Hz, 25 at 500 Hz, 38 at 800 Hz
+    assert H[1] < 0.5 and 2.0 < H[2] < 5.0 and H[3] > 20.0 and H[4] > 30.0
     # z = [W_y y_t; W_u u; W_r u] per channel; W_r_p = 0 gives the paper's z = [W_y y_t; W_u u]
     gp = build_generalized_plant(design, 2)
     off = build_generalized_plant(DesignParams(model=design.model, weights=WeightParams(W_r_p=0)), 2)
@@ -110,8 +111,8 @@ def test_roll_off_weight_rises_through_the_third_mode_band_and_can_be_switched_o
 
 
 @pytest.mark.parametrize("artifact, loads", [
-    (DEFAULT_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0, 4150.0]),  # measured: 1.0010 at 4300 N
-    (QUADRATIC_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]),        # measured: 1.0071 at 4150 N
+    (DEFAULT_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0, 4150.0, 4300.0]),  # measured: 1.0001 at 4400 N
+    (QUADRATIC_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]),                # measured: 1.0071 at 4150 N
 ], ids=["default", "quadratic"])
 def test_shipped_controllers_damp_every_observable_truth_plant_mode_beyond_F_x_cr(artifact, loads):
     # With the emulator's 4-mode truth plant (third mode at 818-1019 Hz) the sampled closed loop is
@@ -122,7 +123,13 @@ def test_shipped_controllers_damp_every_observable_truth_plant_mode_beyond_F_x_c
 
     m, art = build_truth_model(), ControllerArtifact.load(artifact)
     radii = closed_loop_radius(m, art, loads)
-    assert max(r["radius"] for r in radii) < 0.998, radii
+    if artifact == DEFAULT_ARTIFACT:
+        # with the integrator the dominant closed-loop pole is real and slow (0.9998 = -0.95 rad/s), every
+        # oscillatory mode is below it
+        assert max(r["radius"] for r in radii) < 1.0 and all(r["radius"] < 0.998 or r["frequency_hz"] < 1.0
+                                                            for r in radii), radii
+    else:
+        assert max(r["radius"] for r in radii) < 0.998, radii
     if artifact == QUADRATIC_ARTIFACT:
         # the roll-off weight's purpose: up to 3800 N the quadratic design is stable by gain, the
         # loop gain stays below 1 through the third mode's band (the bounded-rate default reaches
@@ -138,35 +145,36 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
     quadratic = ControllerArtifact.load(QUADRATIC_ARTIFACT)
     assert params_differing(quadratic, quadratic_design) == []
-    assert params_differing(quadratic, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
+    assert params_differing(quadratic, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
     # an artifact older than a parameter key counts with the value the code had before the key
     # (design_model_fit arrived as 0, the paper's projection), else with the key's default
     params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
     fields = {k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__ if k != "sha256"}
     predating = ControllerArtifact(**{**fields, "meta": {**quadratic.meta, "params": params}})
     assert params_differing(predating, quadratic_design) == []
-    assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
+    assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
     # an artifact that records no parameters at all predates design_model_fit too
     bare = ControllerArtifact(**{**fields, "meta": {k: v for k, v in quadratic.meta.items() if k != "params"}})
-    assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_y_a"]
+    assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
     assert params_differing(bare, quadratic_design) == []
 
 
 def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
     # What the paper's arbitrary-rate (quadratic) guarantee costs on the default design problem:
     # with S(F_x) affine and |dF_x/dt| <= 1e5 N/s (the step's 55 000 N/s peak rate, with margin),
-    # gamma = 4 is feasible on a 7-point grid, while the quadratic problem is not (its bisection ends near 14).
+    # gamma = 6 is feasible on a 7-point grid (the default's bisection ends at 4.68), while the quadratic
+    # problem is not (its bisection ends near 12-15).
     from synthesis.lmi import solve_rs_rate_bounded
 
     opts = SynthesisOptions()
     gp = build_generalized_plant(design, 1)
     verts, _ = design_coordinates(gp, opts)
     rate = 1e5 / (opts.omega_0 * (gp.F_x_max - gp.F_x_min))  # d lambda / d(scaled time)
-    sol = solve_rs_rate_bounded(verts, 4.0, rate=rate)
+    sol = solve_rs_rate_bounded(verts, 6.0, rate=rate)
     assert sol.feasible and sol.status == "optimal" and sol.residual < -1e-6
-    assert not solve_rs(verts, 4.0).feasible
+    assert not solve_rs(verts, 6.0).feasible
     with pytest.raises(ValueError, match="rate"):
-        solve_rs_rate_bounded(verts, 4.0, rate=-1.0)
+        solve_rs_rate_bounded(verts, 6.0, rate=-1.0)
 
 
 def test_reconstruction_is_certified_when_the_lyapunov_variables_do_not_commute(design):
@@ -329,8 +337,11 @@ def test_shipped_default_artifact_records_the_default_synthesis():
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
     assert shipped.meta["synthesis"]["options"]["load_rate_N_per_s"] == DEFAULT_LOAD_RATE_N_PER_S == \
         SynthesisOptions().load_rate_N_per_s
-    assert shipped.n_segments == SynthesisOptions().rate_grid - 1
-    assert shipped.knots == pytest.approx(np.linspace(shipped.F_x_min, shipped.F_x_max, shipped.n_segments + 1))
+    # the synthesis grid, and the knots the export added where the anti-windup needed them
+    grid = np.linspace(shipped.F_x_min, shipped.F_x_max, SynthesisOptions().rate_grid)
+    assert shipped.meta["design_model"]["grid"] == pytest.approx(np.linspace(0.0, 1.0, SynthesisOptions().rate_grid))
+    assert all(np.min(np.abs(shipped.knots - F)) < 1e-9 for F in grid) and shipped.n_segments >= len(grid) - 1
+    assert shipped.meta["weights"]["I_fc_hz"] == WeightParams().I_fc_hz > 0  # the integrator
     assert shipped.meta["params"]["design_model_fit"] == 1 == ModelParams().design_model_fit
 
 
@@ -340,7 +351,8 @@ def test_shipped_default_artifact_is_reproduced_by_synthesize(design):
     res = synthesize(design)
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
     assert shipped.gamma == pytest.approx(res.gamma, rel=1e-3)
-    assert shipped.n_states == 2 * res.order and res.schedule_knots == pytest.approx(shipped.knots)
+    assert shipped.n_states == 2 * (res.order + 1)  # K' and the integrator, per channel
+    assert all(np.min(np.abs(shipped.knots - F)) < 1e-9 for F in res.schedule_knots)
 
 
 def test_verify_rejects_a_destabilising_controller(tmp_path, quadratic_design, result):

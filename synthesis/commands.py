@@ -200,9 +200,10 @@ def _cli_error(msg: str) -> Exception:
 def _add_verify(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("verify", help="check an artifact against the unreduced plant without trusting the LMIs",
                        description="Independent checks of a controller artifact: frozen H-inf norms on a load grid, "
-                                   "continuous and discrete stability, LTI vertex bounds, the certificate of the "
-                                   "artifact's kind (quadratic, eq. 51, or gridded rate-bounded), discretisation "
-                                   "mismatch, controller poles. Exit 1 if a check fails.")
+                                   "continuous and discrete stability, the discrete weighted norm of the 5 kHz loop, "
+                                   "LTI vertex bounds, the certificate of the artifact's kind (quadratic, eq. 51, or "
+                                   "gridded rate-bounded, also on a dense grid), discretisation mismatch, controller "
+                                   "poles, and disk margins against the emulator's truth plant. Exit 1 if a check fails.")
     p.add_argument("artifact", help="controller artifact (.npz)")
     p.add_argument("--params", metavar="FILE.toml", help="parameter file (default: the shipped defaults, docs/model.md)")
     p.add_argument("--loads", type=int, default=60, metavar="N", help="number of loads on the grid (default 60, >= 2)")

@@ -122,15 +122,11 @@ def _out_dir(args: argparse.Namespace, suffix: str = "") -> Path:
 
 
 def _check_controller(args: argparse.Namespace, modes: list[str]) -> None:
-    from hil.cli import CLIError
-    from hil.experiments import default_controller_path
+    """Refuse an unusable controller before the first run (not after the passive one)."""
+    from hil.experiments import check_controller
 
     if "active" in modes:
-        path = args.controller or default_controller_path()
-        if not Path(path).is_file():
-            raise CLIError(f"controller artifact {str(path)!r} does not exist: the active runs need the shipped "
-                           f"controller (rt_core/data/controller_default.npz, written by the synthesis) or "
-                           f"--controller FILE.npz; --mode passive runs without one")
+        check_controller(args.controller)
 
 
 def _execute(args: argparse.Namespace, plan: list[tuple[str, str]], out: Path, transport: str, realtime: bool,

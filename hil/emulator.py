@@ -523,9 +523,16 @@ def emulator_main(args: argparse.Namespace) -> int:
         set_context_thread_priority(ctx, REALTIME_FIFO_PRIORITY)  # before any socket
     sock = ctx.socket(zmq.PAIR)
     sock.setsockopt(zmq.LINGER, 0)
+    mon = None
     try:
         mon = sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
-        sock.bind(args.bind)
+        try:
+            sock.bind(args.bind)
+        except zmq.ZMQError as exc:
+            from hil.cli import CLIError
+
+            raise CLIError(f"--bind {args.bind!r}: cannot bind ({exc.strerror}); expected an endpoint of this "
+                           f"machine, e.g. ipc:///tmp/beamctl-plant, tcp://127.0.0.1:5555 or tcp://*:5555") from None
         endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         _emit({"event": "ready", "endpoint": endpoint, "calibration": emu.calibration.to_dict(),
                "rk4_substeps": emu.model.substeps()})
@@ -543,6 +550,8 @@ def emulator_main(args: argparse.Namespace) -> int:
         _emit({"event": "done", **res.to_dict()})
         return 130 if res.reason == "stopped" else 0
     finally:
+        if mon is not None:  # an open monitor socket would keep ctx.term() waiting for ever
+            mon.close(0)
         sock.close(0)
         ctx.term()
 

@@ -155,8 +155,19 @@ def _profile_spec(spec: RunSpec, F_x_max: float) -> str:
     return "step"
 
 
+def check_controller(path: Path | None) -> None:
+    """Load and check the active runs' controller (default: the shipped one) as a run would.
+
+    Raises
+    ------
+    hil.cli.CLIError
+        Missing, unreadable or invalid artifact, or not 2 inputs and 2 outputs: one line, exit 2.
+    """
+    _controller(RunSpec(experiment="step", mode="active", out=Path("."), controller=path))
+
+
 def _controller(spec: RunSpec):
-    from rt_core.artifact import ControllerArtifact
+    from rt_core.artifact import ArtifactError, ControllerArtifact
     from rt_core.controller import Controller
 
     if spec.mode == "passive":
@@ -169,7 +180,12 @@ def _controller(spec: RunSpec):
 
         raise CLIError(f"controller artifact {str(path)!r} does not exist: expected the shipped controller "
                        f"(rt_core/data/controller_default.npz, written by the synthesis) or --controller FILE.npz")
-    art = ControllerArtifact.load(path)
+    try:
+        art = ControllerArtifact.load(path)
+    except (ArtifactError, OSError) as exc:
+        from hil.cli import CLIError
+
+        raise CLIError(f"cannot use controller {str(path)!r}: {exc}") from None
     if (art.n_y, art.n_u) != (2, 2):
         from hil.cli import CLIError
 
@@ -533,7 +549,13 @@ def run_experiment(experiment: str, modes: list[str], out: Path, *, transport: s
                    controller: Path | None = None, plant_params: Path | None = None, seed: int | None = None,
                    duration_s: float | None = None, progress_factory: Callable[[RunSpec], Callable] | None = None
                    ) -> list[RunOutcome]:
-    """Run one experiment in the given configurations, one after the other."""
+    """Run one experiment in the given configurations, one after the other.
+
+    A controller that cannot be used is refused before the first run (``hil.cli.CLIError``), not
+    after the passive one.
+    """
+    if "active" in modes:
+        check_controller(controller)
     outs = []
     for mode in modes:
         spec = RunSpec(experiment=experiment, mode=mode, out=out, transport=transport, realtime=realtime,

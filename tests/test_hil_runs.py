@@ -164,6 +164,23 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["targets"][0]["target_mm"] == 0.5
 
 
+def test_bad_controller_file_and_bad_endpoint_exit_2_with_one_line(tmp_path):
+    """Tried as a new user would (issue 15): a TOML file as --controller, an address not of this machine
+    as --bind. Each exits 2 with one line on stderr, before any run and without hanging."""
+    notes = tmp_path / "notes.toml"
+    notes.write_text("a = 1\n")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    for argv in (["run", "step", "--controller", str(notes)], ["emulator", "--bind", "tcp://1.2.3.4:1"]):
+        t0 = time.monotonic()
+        r = subprocess.run([sys.executable, "-m", "hil.cli", *argv], capture_output=True, text=True, timeout=120,
+                           cwd=Path(__file__).resolve().parent.parent, env=env)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2, r.stderr
+        assert len(lines) == 1 and "error:" in lines[0] and "Traceback" not in r.stderr, r.stderr
+        assert ("notes.toml" in lines[0]) if argv[0] == "run" else ("tcp://1.2.3.4:1" in lines[0])
+        assert time.monotonic() - t0 < 60.0
+
+
 def test_a_segmented_controller_runs_over_ipc_and_its_outputs_replay_from_the_recording(tmp_path):
     # three segments with knots at 337, 1891, 3446, 5000 N: the step's load (1500 -> ~2550 -> 2050 N)
     # crosses from the first into the second, so a wrong segment choice would show in u

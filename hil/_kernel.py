@@ -603,7 +603,7 @@ def _rt_core_step_sha256() -> str:
 #: beside an up-to-date lock-step loop. So the loop is cached only while those sources hash to this
 #: value; otherwise it is compiled per process (correct, ~6 s). tests/test_hil_cosim.py fails when the
 #: pin is stale; updating it edits this file, which invalidates the cache.
-RT_CORE_STEP_SHA256 = "9eb5bfe72883b185e8484e96f2f4bfebfabea0c6e1586a752e4581b4b88dfc21"
+RT_CORE_STEP_SHA256 = "ce2cffff58005690cf09d34af35594484b3e2a1c23913ad48acfc42d3d4fbee5"
 COSIM_CACHED = _rt_core_step_sha256() == RT_CORE_STEP_SHA256
 
 

@@ -17,7 +17,23 @@ from hil.emulator import _discretise
 from hil.truth import TruthModel
 from synthesis.model.lti import freqresp
 
-__all__ = ["closed_loop_radius", "loop_gain"]
+__all__ = ["closed_loop_radius", "loop_gain", "sampled_plane"]
+
+
+def sampled_plane(model: TruthModel, loads_N) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """One plane of the truth plant sampled exactly at each load (N), with the emulator's delay.
+
+    Returns ``(Phi, Gu_early, Gu_late, C, m)``: ``z_k+1 = Phi z_k + Gu_early u_k-m-1 + Gu_late u_k-m``,
+    ``y_k = C z_k`` (:meth:`hil.truth.TruthModel.delay`: m whole samples and a fraction on the RK4 grid).
+    """
+    T = 1.0 / model.params.f_s
+    m, j, _ = model.delay()
+    Phi, Gu, _, _, Gu_late = _discretise(model, np.asarray(loads_N, float), T,
+                                         late_fraction=1.0 - j / model.substeps())
+    Gu_early = Gu - Gu_late if j else np.zeros_like(Gu)
+    C = np.zeros(Phi.shape[1])
+    C[model.rf.n + 2 * model.n_modes:] = model.sg.C[0]
+    return Phi, Gu_early, Gu_late, C, m
 
 
 def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dict]:
@@ -27,14 +43,8 @@ def closed_loop_radius(model: TruthModel, art, loads_N: list[float]) -> list[dic
     enters as a line of past outputs: ``z_k+1 = Phi z_k + Gu_early u_k-m-1 + Gu_late u_k-m``.
     """
     T = 1.0 / model.params.f_s
-    m, j, _ = model.delay()
-    nsub = model.substeps()
-    Phi, Gu, _, _, Gu_late = _discretise(model, np.asarray(loads_N, float), T, late_fraction=1.0 - j / nsub)
-    Gu_early = Gu - Gu_late if j else np.zeros_like(Gu)
-    nrf, n = model.rf.n, model.n_modes
+    Phi, Gu_early, Gu_late, C, m = sampled_plane(model, loads_N)
     nz = Phi.shape[1]
-    C = np.zeros(nz)
-    C[nrf + 2 * n:] = model.sg.C[0]
     nw = m + 1  # stored past outputs u_k-1 .. u_k-m-1, two channels each
     out = []
     for i, F in enumerate(loads_N):

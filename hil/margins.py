@@ -24,8 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hil._linear import closed_loop_radius
-from hil.emulator import _discretise
+from hil._linear import closed_loop_radius, sampled_plane
 from hil.truth import TruthModel, build_truth_model
 
 __all__ = ["disk_margins", "truth_margins_check", "disk_margin_frequencies"]
@@ -39,15 +38,8 @@ def disk_margin_frequencies(f_s: float) -> NDArray[np.float64]:
 
 def _plant_response(model: TruthModel, F: float, z: NDArray) -> NDArray[np.complex128]:
     """u -> y of one plane of the sampled truth plant at load F (V/V), at the points z of the unit circle."""
-    T = 1.0 / model.params.f_s
-    m, j, _ = model.delay()
-    nsub = model.substeps()
-    Phi, Gu, _, _, Gu_late = _discretise(model, np.array([F]), T, late_fraction=1.0 - j / nsub)
-    Phi, Gu, Gu_late = Phi[0], Gu[0], Gu_late[0]
-    Gu_early = Gu - Gu_late if j else np.zeros_like(Gu)
-    nrf, n = model.rf.n, model.n_modes
-    C = np.zeros(Phi.shape[0])
-    C[nrf + 2 * n:] = model.sg.C[0]
+    Phi, Gu_early, Gu_late, C, m = sampled_plane(model, [F])
+    Phi, Gu_early, Gu_late = Phi[0], Gu_early[0], Gu_late[0]
     lam, V = np.linalg.eig(Phi)
     cv = C @ V
     bl, be = np.linalg.solve(V, Gu_late), np.linalg.solve(V, Gu_early)
@@ -81,7 +73,7 @@ def disk_margins(model: TruthModel, art, loads_N, f_hz: NDArray | None = None) -
 
     Each entry: ``F_x_N``, ``alpha`` (0 when the nominal loop is unstable), the disk's gain margin
     ``gain_margin_db`` (the upper gain factor in dB) and ``phase_margin_deg``, the frequency where
-    |S - T| peaks (``f_hz``), and the classical ``peak_abs_L`` near there for reading.
+    |S - T| peaks (``f_hz``), |L| there (``abs_L_at_f``) and the closed loop's spectral radius.
     """
     f = disk_margin_frequencies(model.params.f_s) if f_hz is None else np.asarray(f_hz, float)
     z = np.exp(1j * 2 * np.pi * f / model.params.f_s)

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .artifact import ControllerArtifact
 from .kernel import (DEFAULT_SCHED_LOWPASS_HZ, DEFAULT_STUCK_SAMPLES, make_limits, new_work, pack_matrices,
-                     reset_schedule, schedule_alpha, step_kernel)
+                     reset_input_history, schedule_alpha, step_kernel)
 from .status import StepStatus
 
 __all__ = ["Controller", "DEFAULT_U_LIMIT_V"]
@@ -135,7 +135,7 @@ class Controller:
     def reset(self) -> None:
         """Set the state to zero, restart the scheduling filter and the stuck-input counters, status OK."""
         self._x[:] = 0.0
-        reset_schedule(self._work, self.artifact.n_states, self.artifact.n_u, self.artifact.n_y)
+        reset_input_history(self._work, self.artifact.n_states, self.artifact.n_u, self.artifact.n_y)
         self._last_status = StepStatus.OK
 
     @property

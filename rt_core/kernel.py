@@ -58,7 +58,7 @@ __all__ = [
     "LIM_KNOTS",
     "DEFAULT_STUCK_SAMPLES",
     "new_work",
-    "reset_schedule",
+    "reset_input_history",
     "schedule_alpha",
     "schedule_filter_reference",
     "DEFAULT_SCHED_LOWPASS_HZ",
@@ -170,11 +170,11 @@ def new_work(n_states: int, n_u: int, n_y: int | None = None) -> NDArray[np.floa
     """A work array for :func:`step_kernel`: scratch zeros, the input history and F_s not started."""
     n_y = n_u if n_y is None else n_y
     w = np.zeros(work_size(n_states, n_u, n_y))
-    reset_schedule(w, n_states, n_u, n_y)
+    reset_input_history(w, n_states, n_u, n_y)
     return w
 
 
-def reset_schedule(work: NDArray[np.float64], n_states: int, n_u: int, n_y: int | None = None) -> None:
+def reset_input_history(work: NDArray[np.float64], n_states: int, n_u: int, n_y: int | None = None) -> None:
     """Restart the scheduling filter and the stuck-input counters (the next input is taken as it is)."""
     n_y = n_u if n_y is None else n_y
     b = n_states + 2 * n_u
@@ -234,7 +234,7 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
         return _NONFINITE_INPUT
 
     # sensor plausibility: runs of bit-identical inputs (counters stop at the limit: never overflow)
-    stuck = lims[4]
+    stuck = lims[LIM_STUCK]
     b = n + 2 * nu
     for j in range(ny):
         if y[j] == work[b + j]:
@@ -257,20 +257,21 @@ def step_kernel(mats, lims, x, y, F_x, u_out, work):  # pragma: no cover - compi
 
     fs = fb + 2
     F = work[fs]
-    if F != F or lims[3] >= 1.0:  # not started, or no filter: the measurement as it is (bit-exact)
+    alpha = lims[LIM_SCHED_ALPHA]
+    if F != F or alpha >= 1.0:  # not started, or no filter: the measurement as it is (bit-exact)
         F = F_x
     else:
-        F += lims[3] * (F_x - F)
+        F += alpha * (F_x - F)
     work[fs] = F
-    if F < lims[0]:
-        F = lims[0]
+    if F < lims[LIM_F_X_MIN]:
+        F = lims[LIM_F_X_MIN]
         status |= _FX_CLAMPED
-    elif F > lims[1]:
-        F = lims[1]
+    elif F > lims[LIM_F_X_MAX]:
+        F = lims[LIM_F_X_MAX]
         status |= _FX_CLAMPED
-    ulim = lims[2]
+    ulim = lims[LIM_U_LIMIT]
     s = 0  # segment: the number of interior knots at or below F (a handful: a linear scan)
-    for k in range(5, lims.shape[0]):
+    for k in range(LIM_KNOTS, lims.shape[0]):
         if F >= lims[k]:
             s += 1
     if s > Ae.shape[0] - 1:  # more knots than segments (a caller's mistake): never index past the last one

@@ -16,21 +16,18 @@ but compressed towards z = -1, which is why the synthesis bounds ||A_K||.
 Anti-windup: the runtime updates ``x+ = A_d x + B_d y + L_w (u_applied - u)`` (docs/runtime.md).
 ``L_w`` is the dual discrete LQR gain of (A_d, C_d) at each vertex, so that while
 saturated the controller runs as an observer driven by the applied output with
-``A_d - L_w C_d`` Schur stable; it is interpolated like the other matrices and checked
-on the grid by :func:`anti_windup_spectral_radius`.
+``A_d - L_w C_d`` Schur stable (:func:`saturated_radius`); it is interpolated like the other
+matrices, and ``synthesis.export`` adds knots where the interpolation is not stable.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-__all__ = ["tustin", "DiscreteAffine", "discretize_vertices", "anti_windup_gain", "anti_windup_spectral_radius",
-           "affine_through"]
+__all__ = ["tustin", "anti_windup_gain", "saturated_radius", "affine_through"]
 
 
 def tustin(A: NDArray, B: NDArray, C: NDArray, D: NDArray, Ts: float, f_prewarp_hz: float | None = None
@@ -56,36 +53,6 @@ def affine_through(F0: float, M0: NDArray, F1: float, M1: NDArray) -> tuple[NDAr
     return M0 - F0 * g, g
 
 
-@dataclass(frozen=True)
-class DiscreteAffine:
-    """Discrete controller ``x+ = A_d(F_x) x + B_d(F_x) y``, ``u = C_d(F_x) x + D_d(F_x) y``, affine in F_x."""
-
-    Ad_e: NDArray[np.float64]
-    Ad_g: NDArray[np.float64]
-    Bd_e: NDArray[np.float64]
-    Bd_g: NDArray[np.float64]
-    Cd_e: NDArray[np.float64]
-    Cd_g: NDArray[np.float64]
-    Dd_e: NDArray[np.float64]
-    Dd_g: NDArray[np.float64]
-    Ts: float
-    method: str
-
-    def at(self, F_x: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        return (self.Ad_e + F_x * self.Ad_g, self.Bd_e + F_x * self.Bd_g,
-                self.Cd_e + F_x * self.Cd_g, self.Dd_e + F_x * self.Dd_g)
-
-
-def discretize_vertices(vertex_controllers: list[tuple[NDArray, NDArray, NDArray, NDArray]],
-                        F_x: tuple[float, float], Ts: float, f_prewarp_hz: float | None = None) -> DiscreteAffine:
-    """Tustin-discretise the two vertex controllers and interpolate affinely (see module doc)."""
-    d0 = tustin(*vertex_controllers[0], Ts, f_prewarp_hz)
-    d1 = tustin(*vertex_controllers[1], Ts, f_prewarp_hz)
-    parts = [affine_through(F_x[0], a, F_x[1], b) for a, b in zip(d0, d1)]
-    method = "tustin" if f_prewarp_hz is None else f"tustin, prewarped at {f_prewarp_hz:g} Hz"
-    return DiscreteAffine(*parts[0], *parts[1], *parts[2], *parts[3], Ts=Ts, method=method)
-
-
 def anti_windup_gain(Ad: NDArray, Cd: NDArray, r: float = 1.0) -> NDArray[np.float64]:
     """Dual discrete LQR gain L with ``Ad - L Cd`` Schur stable (Q = I, R = r I in the controller's coordinates)."""
     n, m = Ad.shape[0], Cd.shape[0]
@@ -93,10 +60,6 @@ def anti_windup_gain(Ad: NDArray, Cd: NDArray, r: float = 1.0) -> NDArray[np.flo
     return Ad @ P @ Cd.T @ np.linalg.inv(Cd @ P @ Cd.T + r * np.eye(m))
 
 
-def anti_windup_spectral_radius(disc: DiscreteAffine, Lw_e: NDArray, Lw_g: NDArray, loads: NDArray) -> float:
-    """Largest spectral radius of ``A_d(F) - L_w(F) C_d(F)`` over the loads (< 1: saturated dynamics stable)."""
-    worst = 0.0
-    for F in loads:
-        Ad, _, Cd, _ = disc.at(F)
-        worst = max(worst, float(np.abs(np.linalg.eigvals(Ad - (Lw_e + F * Lw_g) @ Cd)).max()))
-    return worst
+def saturated_radius(Ad: NDArray, Cd: NDArray, Lw: NDArray) -> float:
+    """Spectral radius of ``Ad - Lw Cd``, the controller's dynamics while its output saturates (< 1: stable)."""
+    return float(np.abs(np.linalg.eigvals(Ad - Lw @ Cd)).max())

@@ -23,7 +23,7 @@ import scipy.linalg
 
 from rt_core.artifact import FORMAT_VERSION, ControllerArtifact, schedule_through
 from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ
-from synthesis.discretize import anti_windup_gain, tustin
+from synthesis.discretize import anti_windup_gain, saturated_radius, tustin
 from synthesis.gainsched import SynthesisResult
 from synthesis.integral import compose, integral_gain
 from synthesis.lmi import VertexController
@@ -88,15 +88,10 @@ AW_CHECK_POINTS = 16
 AW_MAX_HALVINGS = 6
 
 
-def _aw_radius(F0, F1, d0, d1, L0, L1) -> float:
-    """Largest spectral radius of the affinely interpolated A_d - L_w C_d inside [F0, F1]."""
-    worst = 0.0
-    for t in np.linspace(0.0, 1.0, AW_CHECK_POINTS + 1)[1:-1]:
-        Ad = (1 - t) * d0[0] + t * d1[0]
-        Cd = (1 - t) * d0[2] + t * d1[2]
-        Lw = (1 - t) * L0 + t * L1
-        worst = max(worst, float(np.abs(np.linalg.eigvals(Ad - Lw @ Cd)).max()))
-    return worst
+def _aw_radius(d0, d1, L0, L1) -> float:
+    """Largest spectral radius of the affinely interpolated A_d - L_w C_d strictly between two knots."""
+    return max(saturated_radius((1 - t) * d0[0] + t * d1[0], (1 - t) * d0[2] + t * d1[2], (1 - t) * L0 + t * L1)
+               for t in np.linspace(0.0, 1.0, AW_CHECK_POINTS + 1)[1:-1])
 
 
 def _refine_for_anti_windup(F, ks, disc_k, Lw_k, Ts, f_prewarp_hz):
@@ -110,7 +105,7 @@ def _refine_for_anti_windup(F, ks, disc_k, Lw_k, Ts, f_prewarp_hz):
     """
     for _ in range(AW_MAX_HALVINGS + 1):
         bad = [i for i in range(len(F) - 1)
-               if _aw_radius(F[i], F[i + 1], disc_k[i], disc_k[i + 1], Lw_k[i], Lw_k[i + 1]) >= 1.0]
+               if _aw_radius(disc_k[i], disc_k[i + 1], Lw_k[i], Lw_k[i + 1]) >= 1.0]
         if not bad:
             return F, ks, disc_k, Lw_k
         for i in reversed(bad):

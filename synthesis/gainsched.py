@@ -211,9 +211,8 @@ def design_coordinates(gp: GeneralizedPlant, options: SynthesisOptions) -> tuple
         # the integral factor's states are marginal (no gramian): balance and truncate the rest, which
         # is the plant without F_i, and keep x_i as they are, after the kept balanced states
         rest = [i for i in range(gp.order) if i not in ii]
-        sub = Vertex(A=v0.A[np.ix_(rest, rest)], B1=v0.B1[rest], B2=v0.B2[rest], C1=v0.C1[:, rest],
-                     C2=v0.C2[:, rest], D11=v0.D11, D12=v0.D12, D21=v0.D21)
-        T_r, hsv = balanced_truncation_transform(sub)
+        keep_rest = np.eye(gp.order)[:, rest]  # selects the states without F_i
+        T_r, hsv = balanced_truncation_transform(v0.projected(keep_rest.T, keep_rest))
         k_r = int(np.sum(hsv > options.hsv_rtol * hsv[0]))
         T = np.zeros((gp.order, gp.order))
         cols = list(range(k_r)) + list(range(k_r + len(ii), gp.order))

@@ -44,7 +44,7 @@ from synthesis.lmi import (SolverChoice, brl_certificate, brl_rate_certificate, 
                            closed_loop)
 from synthesis.model.lti import freqresp
 from synthesis.model.plant import build_plant
-from synthesis.discretize import tustin
+from synthesis.discretize import saturated_radius, tustin
 from synthesis.params import DesignParams
 from synthesis.weights import W_n, W_r, W_y
 
@@ -353,15 +353,15 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     out["discrete_spectral_radius_max"] = float(max(radii))
     # the weighted closed loop that runs: ZOH generalised plant (no Pade, the delay as one sample of
     # computation) with the discrete controller; per channel like the frozen continuous norms
-    dchannels = split_discrete_channels(art) if channels is not None else None
+    # (a coupled 2x2 controller has no one-channel weighted loop: not checked, so not certified)
     dnorms = []
-    for i, F in enumerate(loads):
-        if dchannels is None:  # a coupled 2x2 controller: no one-channel weighted loop to check
-            break
-        Kds = dchannels(F)
-        dnorms.append(max(discrete_weighted_hinf(design, Kd, art.Ts, F) for Kd in (Kds[:1] if identical else Kds)))
-        if i % 10 == 0:
-            say(f"discrete H-inf norms: {i + 1}/{n_loads}", 0.5 + 0.1 * i / n_loads)
+    if channels is not None:
+        dchannels = split_discrete_channels(art)
+        for i, F in enumerate(loads):
+            Kds = dchannels(F)
+            dnorms.append(max(discrete_weighted_hinf(design, Kd, art.Ts, F) for Kd in (Kds[:1] if identical else Kds)))
+            if i % 10 == 0:
+                say(f"discrete H-inf norms: {i + 1}/{n_loads}", 0.5 + 0.1 * i / n_loads)
     out["frozen_hinf_discrete"] = [{"load_N": float(F), "hinf": float(h)} for F, h in zip(loads, dnorms)]
     out["max_frozen_hinf_discrete"] = float(max(dnorms)) if dnorms else math.nan
     out["discrete_hinf_rtol"] = DISCRETE_HINF_RTOL
@@ -392,7 +392,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
         rho = 0.0
         for F in loads:
             Ad, _, Cd, _ = art.discrete_at(F)
-            rho = max(rho, float(np.abs(np.linalg.eigvals(Ad - art.anti_windup_at(F) @ Cd)).max()))
+            rho = max(rho, saturated_radius(Ad, Cd, art.anti_windup_at(F)))
         out["anti_windup_spectral_radius_max"] = rho
     out["seconds_discrete"] = time.perf_counter() - t0
     say("discrete checks done", 0.6)

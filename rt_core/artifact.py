@@ -20,7 +20,9 @@ and so is its discrete (sample time ``Ts``) counterpart ``Ad_e + F_x Ad_g`` etc.
 knots ``F_x_knots`` (N, increasing, from F_x_min to F_x_max) and segment ``s`` holds its own
 ``A_e[s], A_g[s], ...`` (3-D arrays, one 2-D matrix per segment), continuous at the knots.
 That is the form of a controller scheduled on a load grid (the rate-bounded synthesis of
-``synthesis.gainsched``); one segment is the affine controller of the paper.
+``synthesis.gainsched``); one segment is the affine controller of the paper. Every evaluation
+``M_e[s] + F_x M_g[s]`` goes through the artifact's :attr:`ControllerArtifact.schedule`, a
+:class:`rt_core.schedule.PiecewiseAffine` over the file's arrays (no copy).
 Inputs y are the strain-amplifier voltages [y_y, y_z] in V, outputs u the
 real-time outputs [u_y, u_z] in V, F_x in N.
 """
@@ -38,10 +40,15 @@ import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rt_core.schedule import PiecewiseAffine
+
+if TYPE_CHECKING:  # annotations only: rt_core never imports python-control at import time
+    import control
 
 __all__ = [
     "FORMAT_VERSION",
@@ -55,6 +62,7 @@ __all__ = [
     "DISCRETE_KEYS",
     "SCALAR_KEYS",
     "OPTIONAL_KEYS",
+    "CONTINUOUS_NAMES", "DISCRETE_NAMES", "ANTI_WINDUP_NAME",
     "artifact_sha256",
     "random_artifact",
     "schedule_through",
@@ -71,6 +79,10 @@ DISCRETE_KEYS = ("Ad_e", "Ad_g", "Bd_e", "Bd_g", "Cd_e", "Cd_g", "Dd_e", "Dd_g")
 MATRIX_KEYS = CONTINUOUS_KEYS + DISCRETE_KEYS
 SCALAR_KEYS = ("Ts", "F_x_min", "F_x_max", "gamma")
 OPTIONAL_KEYS = ("Lw_e", "Lw_g")
+#: Names of the matrices in :attr:`ControllerArtifact.schedule`: key ``<name>_e`` / ``<name>_g``.
+CONTINUOUS_NAMES = ("A", "B", "C", "D")
+DISCRETE_NAMES = ("Ad", "Bd", "Cd", "Dd")
+ANTI_WINDUP_NAME = "Lw"
 KNOTS_KEY = "F_x_knots"
 _META_KEY = "meta"
 _ALL_KEYS = frozenset(MATRIX_KEYS + SCALAR_KEYS + OPTIONAL_KEYS + (KNOTS_KEY, _META_KEY))
@@ -359,16 +371,19 @@ class ControllerArtifact:
             set_(self, "Lw_e", _as_matrix("Lw_e", self.Lw_e))
             set_(self, "Lw_g", _as_matrix("Lw_g", self.Lw_g))
         self._check_shapes()
+        # before the knots: the knots of an affine artifact are [F_x_min, F_x_max]
+        if not 0 < self.F_x_min < self.F_x_max:
+            raise ArtifactError(
+                f"F_x_min, F_x_max: expected 0 < F_x_min < F_x_max, got F_x_min={self.F_x_min} N, F_x_max={self.F_x_max} N"
+            )
         self._check_knots()
+        self._set_schedule()
+        self._check_continuity()
         self._check_schedule_finite()
         if not self.Ts > 0:
             raise ArtifactError(f"Ts: expected > 0 s, got {self.Ts}")
         if not self.gamma > 0:
             raise ArtifactError(f"gamma: expected > 0, got {self.gamma}")
-        if not 0 < self.F_x_min < self.F_x_max:
-            raise ArtifactError(
-                f"F_x_min, F_x_max: expected 0 < F_x_min < F_x_max, got F_x_min={self.F_x_min} N, F_x_max={self.F_x_max} N"
-            )
         set_(self, "meta", self._check_meta(self.meta))
         if self.F_x_knots is not None and self.meta["format_version"] == 1:
             raise ArtifactError(f"meta['format_version']: 1 has no '{KNOTS_KEY}' (segmented artifacts are format 2)")
@@ -416,11 +431,34 @@ class ControllerArtifact:
                                 f"{self.F_x_max} N, got {k[0]} ... {k[-1]} N")
         k.setflags(write=False)
         set_(self, "F_x_knots", k)
+
+    def _set_schedule(self) -> None:
+        # not a dataclass field (not in __init__, repr, equality or the file): views of the matrices (no
+        # copy), built by every construction and unpickling
+        pairs = self._pairs()
+        object.__setattr__(self, "_schedule", PiecewiseAffine(
+            knots=self.knots, e={k[:-2]: getattr(self, k) for k, _ in pairs},
+            g={k[:-2]: getattr(self, k) for _, k in pairs}))
+
+    def __getstate__(self) -> dict:
+        """Pickle the fields only: the schedule's views would be pickled as copies of every matrix."""
+        state = dict(self.__dict__)
+        state.pop("_schedule", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)  # frozen: no __setattr__
+        self._set_schedule()
+
+    def _check_continuity(self) -> None:
+        """At every interior knot the segments on either side agree (to KNOT_CONTINUITY_RTOL)."""
+        sched, k = self._schedule, self._schedule.knots
         for ke, kg in self._pairs():
-            E, G = getattr(self, ke), getattr(self, kg)
+            name = ke[:-2]
             for s in range(1, k.size - 1):
                 with np.errstate(over="ignore", invalid="ignore"):
-                    left, right = E[s - 1] + k[s] * G[s - 1], E[s] + k[s] * G[s]
+                    (left,) = sched.at(k[s], name, segment=s - 1)
+                    (right,) = sched.at(k[s], name, segment=s)
                     jump = float(np.abs(left - right).max())
                 scale = max(1.0, float(np.abs(left).max()))
                 # written so that NaN (an overflowed schedule: inf - inf) fails: NaN compares false
@@ -437,13 +475,12 @@ class ControllerArtifact:
 
     def _scheduled(self, ke: str, kg: str):
         """Yield ``(s, F_x, M_e[s] + F_x M_g[s])`` at both ends of every segment (overflow gives inf, no warning)."""
-        k = self.knots
-        E, G = getattr(self, ke), getattr(self, kg)
-        for s in range(self.n_segments):
-            e, g = (E, G) if E.ndim == 2 else (E[s], G[s])
+        sched, name = self._schedule, ke[:-2]
+        k = sched.knots
+        for s in range(sched.n_segments):
             for F in (float(k[s]), float(k[s + 1])):
                 with np.errstate(over="ignore", invalid="ignore"):
-                    M = e + F * g
+                    (M,) = sched.at(F, name, segment=s)
                 yield s, F, M
 
     def _check_schedule_finite(self) -> None:
@@ -518,15 +555,14 @@ class ControllerArtifact:
         # through numpy holds the GIL: ~90 ms per 256 x 256 on this machine, which stalled the rig's
         # e-stop thread for as long)
         bound = lim.max_spectral_radius
-        keys = ("Ad_e", "Ad_g", "Cd_e", "Cd_g") + (OPTIONAL_KEYS if self.Lw_e is not None else ())
+        names = ("Ad", ANTI_WINDUP_NAME, "Cd") if self.Lw_e is not None else ("Ad",)
         for i, F in enumerate(float(f) for f in self.knots):
             s = max(0, i - 1)
-            m = self.segment(keys, s)
             with np.errstate(over="ignore", invalid="ignore"):  # overflow only with max_entry_abs = inf
-                Ad = m[0] + F * m[1]
+                Ad, *LwCd = self._schedule.at(F, names, segment=s)
                 checks = [("Ad_e + F_x Ad_g", Ad)]
-                if self.Lw_e is not None:  # the saturated loop: x+ = (Ad - Lw Cd) x + ...
-                    checks.append(("Ad - Lw Cd (anti-windup)", Ad - (m[4] + F * m[5]) @ (m[2] + F * m[3])))
+                if LwCd:  # the saturated loop: x+ = (Ad - Lw Cd) x + ...
+                    checks.append(("Ad - Lw Cd (anti-windup)", Ad - LwCd[0] @ LwCd[1]))
             for what, M in checks:
                 rho = spectral_radius_bound(M)
                 if not rho <= bound:
@@ -573,15 +609,31 @@ class ControllerArtifact:
             return np.array([self.F_x_min, self.F_x_max])
         return np.array(self.F_x_knots)
 
+    @property
+    def schedule(self) -> PiecewiseAffine:
+        """The matrices as one :class:`~rt_core.schedule.PiecewiseAffine` (read-only views, no copy).
+
+        Names ``"A", "B", "C", "D"`` (continuous), ``"Ad", "Bd", "Cd", "Dd"`` (discrete) and ``"Lw"`` when
+        the artifact has anti-windup: ``schedule.e["Ad"][s]`` is the file's ``Ad_e`` of segment s, 3-D
+        also for an affine artifact (one segment). Knots :attr:`knots` (N).
+        """
+        return self._schedule  # type: ignore[attr-defined]  # set in __post_init__
+
     def segment_of(self, F_x: float) -> int:
         """Index of the segment that holds F_x (N); loads outside the range map to the end segments."""
-        if self.F_x_knots is None:
-            return 0
-        return int(np.searchsorted(self.F_x_knots[1:-1], float(F_x), side="right"))
+        return self._schedule.segment_of(F_x)
 
     def segment(self, keys: tuple[str, ...], s: int) -> tuple[NDArray, ...]:
-        """The 2-D matrices of segment ``s`` for ``keys`` (e.g. ``("A_e", "A_g")``)."""
-        return tuple(getattr(self, k) if self.A_e.ndim == 2 else getattr(self, k)[s] for k in keys)
+        """The 2-D matrices of segment ``s`` for file keys ``keys`` (e.g. ``("A_e", "A_g")``), read-only."""
+        out = []
+        for k in keys:
+            name, part = k[:-2], k[-2:]
+            if part not in ("_e", "_g") or name not in self._schedule.e:
+                raise KeyError(f"segment: unknown matrix key {k!r}; expected one of "
+                               f"{[n + p for n in self._schedule.names for p in ('_e', '_g')]}")
+            e, g = self._schedule.segment(s, name)
+            out.append(e if part == "_e" else g)
+        return tuple(out)
 
     @property
     def has_anti_windup(self) -> bool:
@@ -602,7 +654,7 @@ class ControllerArtifact:
         tuple of ndarray
             ``(Ad, Bd, Cd, Dd)`` with ``Ad = Ad_e + F_x Ad_g`` etc. (new arrays).
         """
-        return self._affine_at(DISCRETE_KEYS, F_x)
+        return self._schedule.at(F_x, DISCRETE_NAMES)  # type: ignore[return-value]
 
     def continuous_at(self, F_x: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Evaluate the continuous matrices at a load, without clamping.
@@ -617,19 +669,51 @@ class ControllerArtifact:
         tuple of ndarray
             ``(A_c, B_c, C_c, D_c)`` with ``A_c = A_e + F_x A_g`` etc.
         """
-        return self._affine_at(CONTINUOUS_KEYS, F_x)
-
-    def _affine_at(self, keys: tuple[str, ...], F_x: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        f = float(F_x)
-        mats = self.segment(keys, self.segment_of(f))
-        return tuple(e + f * g for e, g in zip(mats[0::2], mats[1::2]))  # type: ignore[return-value]
+        return self._schedule.at(F_x, CONTINUOUS_NAMES)  # type: ignore[return-value]
 
     def anti_windup_at(self, F_x: float) -> NDArray[np.float64]:
         """Return ``Lw(F_x) = Lw_e + F_x Lw_g`` (of F_x's segment), zeros ``(n, n_u)`` when the artifact has none."""
         if self.Lw_e is None:
             return np.zeros((self.n_states, self.n_u))
-        Le, Lg = self.segment(OPTIONAL_KEYS, self.segment_of(F_x))
-        return Le + float(F_x) * Lg
+        return self._schedule.at(F_x, ANTI_WINDUP_NAME)[0]
+
+    def to_control(self, F_x: float, discrete: bool = False) -> control.StateSpace:
+        """The controller frozen at load F_x as a python-control ``StateSpace`` (not real-time safe).
+
+        Parameters
+        ----------
+        F_x
+            Axial load in N, finite. Not clamped, like :meth:`continuous_at`: outside
+            ``[F_x_min, F_x_max]`` the end segment's affine map is extrapolated (no controller was
+            designed there).
+        discrete
+            False: the continuous controller ``(A_c, B_c, C_c, D_c)`` at F_x (``dt = 0``). True: the
+            discrete one ``(Ad, Bd, Cd, Dd)`` at F_x with ``dt = Ts``.
+
+        Returns
+        -------
+        control.StateSpace
+            Inputs ``y[0], y[1], ...`` (measured voltages, V), outputs ``u[0], u[1], ...`` (V).
+
+        Raises
+        ------
+        ImportError
+            When python-control is not installed (rt_core does not need it; it is imported here only).
+        ValueError
+            When F_x is not a finite number.
+        """
+        f = float(F_x)
+        if not math.isfinite(f):
+            raise ValueError(f"F_x: expected a finite load in N (design range [F_x_min, F_x_max] = "
+                             f"[{self.F_x_min:g}, {self.F_x_max:g}] N), got {F_x!r}")
+        try:
+            import control  # lazily: rt_core must not import python-control (or its scipy) at import time
+        except ImportError as exc:
+            raise ImportError("ControllerArtifact.to_control needs python-control (pip install control); "
+                              "the rest of rt_core does not") from exc
+        A, B, C, D = self.discrete_at(f) if discrete else self.continuous_at(f)
+        return control.ss(A, B, C, D, self.Ts if discrete else 0,
+                          inputs=[f"y[{i}]" for i in range(self.n_y)], outputs=[f"u[{i}]" for i in range(self.n_u)])
 
     # -- file I/O -------------------------------------------------------------------
     def to_arrays(self) -> dict[str, NDArray]:
@@ -942,14 +1026,12 @@ def schedule_through(knots_N, values) -> tuple[NDArray[np.float64], NDArray[np.f
 
     Segment s is the affine interpolation between knots s and s+1, so the schedule is continuous
     at the knots by construction. 2-D for two knots (an affine artifact), 3-D (segment, row, col)
-    for more: the layout of the matrix keys.
+    for more: the layout of the matrix keys. One matrix of :meth:`PiecewiseAffine.through`
+    (new, writable arrays).
     """
-    e, g = [], []
-    for s in range(len(knots_N) - 1):
-        gs = (values[s + 1] - values[s]) / (knots_N[s + 1] - knots_N[s])
-        e.append(values[s] - knots_N[s] * gs)
-        g.append(gs)
-    return (e[0], g[0]) if len(e) == 1 else (np.array(e), np.array(g))
+    p = PiecewiseAffine.through(knots_N, [{"M": v} for v in values])
+    e, g = p.e["M"], p.g["M"]
+    return (np.array(e[0]), np.array(g[0])) if p.n_segments == 1 else (np.array(e), np.array(g))
 
 
 def random_artifact(

@@ -27,6 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
+from rt_core.schedule import PiecewiseAffine
+
 __all__ = ["tustin", "anti_windup_gain", "saturated_radius", "affine_through"]
 
 
@@ -48,9 +50,12 @@ def tustin(A: NDArray, B: NDArray, C: NDArray, D: NDArray, Ts: float, f_prewarp_
 
 
 def affine_through(F0: float, M0: NDArray, F1: float, M1: NDArray) -> tuple[NDArray, NDArray]:
-    """``(M_e, M_g)`` with ``M_e + F M_g`` equal to M0 at F0 and M1 at F1."""
-    g = (M1 - M0) / (F1 - F0)
-    return M0 - F0 * g, g
+    """``(M_e, M_g)`` with ``M_e + F M_g`` equal to M0 at F0 and M1 at F1 (loads in N, ``F0 < F1``).
+
+    One matrix of :meth:`rt_core.schedule.PiecewiseAffine.affine` (new, writable arrays).
+    """
+    p = PiecewiseAffine.affine(F0, {"M": M0}, F1, {"M": M1})
+    return np.array(p.e["M"][0]), np.array(p.g["M"][0])
 
 
 def anti_windup_gain(Ad: NDArray, Cd: NDArray, r: float = 1.0) -> NDArray[np.float64]:

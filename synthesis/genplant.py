@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
+from rt_core.schedule import PiecewiseAffine
 from synthesis.model.plant import LPVPlant, build_plant
 from synthesis.integral import integral_gain
 from synthesis.params import DesignParams
@@ -97,9 +98,18 @@ class GeneralizedPlant:
         per = self.order // self.n_channels
         return [per * (c + 1) - 1 for c in range(self.n_channels)]
 
+    @property
+    def schedule(self) -> PiecewiseAffine:
+        """``A(F_x)`` as one affine segment on ``[F_x_min, F_x_max]`` (N); name ``"A"``, views of A_e, A_g.
+
+        Built on each access (views, a few microseconds), so that the plant holds nothing but its fields.
+        """
+        return PiecewiseAffine(knots=[self.F_x_min, self.F_x_max], e={"A": self.A_e}, g={"A": self.A_g})
+
     def at(self, F_x: float) -> Vertex:
-        """The generalised plant frozen at load F_x (N)."""
-        return Vertex(A=self.A_e + F_x * self.A_g, B1=self.B1, B2=self.B2, C1=self.C1, C2=self.C2,
+        """The generalised plant frozen at load F_x (N; not clamped: outside the range A(F_x) is extrapolated)."""
+        (A,) = self.schedule.at(F_x, "A")
+        return Vertex(A=A, B1=self.B1, B2=self.B2, C1=self.C1, C2=self.C2,
                       D11=self.D11, D12=self.D12, D21=self.D21)
 
     def vertices(self) -> tuple[Vertex, Vertex]:

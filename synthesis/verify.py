@@ -36,7 +36,8 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-from rt_core.artifact import ControllerArtifact
+from rt_core.artifact import CONTINUOUS_NAMES, ControllerArtifact
+from rt_core.schedule import PiecewiseAffine
 from synthesis.gainsched import balanced_truncation_transform
 from synthesis.genplant import Vertex, build_generalized_plant
 from synthesis.integral import integral_gain, peel
@@ -58,40 +59,32 @@ HINF_RTOL = 1e-6
 DENSE_GRID_FACTOR = 8
 
 
-_CONT_KEYS = ("A_e", "A_g", "B_e", "B_g", "C_e", "C_g", "D_e", "D_g")
+def split_channels(art: ControllerArtifact) -> list[PiecewiseAffine] | None:
+    """Per-channel continuous controllers if the 2x2 controller is block diagonal (y states first), else None.
 
-
-def split_channels(art: ControllerArtifact) -> list[dict[str, NDArray]] | None:
-    """Per-channel continuous matrices if the 2x2 controller is block diagonal (y states first), else None.
-
-    Each dict holds ``A_e ... D_g`` (2-D, or 3-D per segment) and ``knots`` (N); evaluate with :func:`_at`.
+    Each a :class:`~rt_core.schedule.PiecewiseAffine` of ``"A", "B", "C", "D"`` on the artifact's knots
+    (views of its matrices): ``ch.at(F)`` is ``(A_c, B_c, C_c, D_c)`` of that channel at load F (N).
     """
     n, ny, nu = art.n_states, art.n_y, art.n_u
     if ny != 2 or nu != 2 or n % 2:
         return None
     h = n // 2
-    out: list[dict[str, NDArray]] = [{"knots": art.knots}, {"knots": art.knots}]
-    for key in _CONT_KEYS:
-        M = getattr(art, key)
-        rows = (slice(0, h), slice(h, n)) if key[0] in "AB" else (slice(0, 1), slice(1, 2))
-        cols = (slice(0, h), slice(h, n)) if key[0] in "AC" else (slice(0, 1), slice(1, 2))
-        if np.any(M[..., rows[0], cols[1]]) or np.any(M[..., rows[1], cols[0]]):
-            return None
-        for c in (0, 1):
-            out[c][key] = M[..., rows[c], cols[c]]
-    return out
+    sched = art.schedule
+    parts: list[tuple[dict[str, NDArray], dict[str, NDArray]]] = [({}, {}), ({}, {})]
+    for name in CONTINUOUS_NAMES:
+        rows = (slice(0, h), slice(h, n)) if name in "AB" else (slice(0, 1), slice(1, 2))
+        cols = (slice(0, h), slice(h, n)) if name in "AC" else (slice(0, 1), slice(1, 2))
+        for i, M in enumerate((sched.e[name], sched.g[name])):
+            if np.any(M[..., rows[0], cols[1]]) or np.any(M[..., rows[1], cols[0]]):
+                return None
+            for c in (0, 1):
+                parts[c][i][name] = M[..., rows[c], cols[c]]
+    return [PiecewiseAffine(knots=sched.knots, e=e, g=g) for e, g in parts]
 
 
-def _whole(art: ControllerArtifact) -> dict[str, NDArray]:
-    """The 2x2 controller's continuous matrices in the form :func:`_at` reads."""
-    return {"knots": art.knots, **{k: getattr(art, k) for k in _CONT_KEYS}}
-
-
-def _at(mats: dict[str, NDArray], F: float) -> tuple[NDArray, ...]:
-    """(A_c, B_c, C_c, D_c) at load F (N) from :func:`split_channels` / :func:`_whole` matrices (F's segment)."""
-    seg = int(np.searchsorted(mats["knots"][1:-1], F, side="right"))
-    pick = (lambda M: M) if mats["A_e"].ndim == 2 else (lambda M: M[seg])
-    return tuple(pick(mats[f"{n}_e"]) + F * pick(mats[f"{n}_g"]) for n in "ABCD")
+def _whole(art: ControllerArtifact) -> PiecewiseAffine:
+    """The 2x2 controller's continuous schedule: ``.at(F)`` is ``(A_c, B_c, C_c, D_c)`` at load F (N)."""
+    return art.schedule.select(CONTINUOUS_NAMES)
 
 
 def _continuous_affine(art: ControllerArtifact) -> bool:
@@ -100,7 +93,8 @@ def _continuous_affine(art: ControllerArtifact) -> bool:
     def same(M: NDArray, s: int) -> bool:  # to round-off: the knots in between are means of their neighbours
         return bool(np.allclose(M[s], M[0], rtol=1e-9, atol=1e-12 * float(np.abs(M).max())))
 
-    return all(same(getattr(art, k), s) for k in _CONT_KEYS for s in range(1, art.n_segments))
+    sched = art.schedule
+    return all(same(M, s) for n in CONTINUOUS_NAMES for M in (sched.e[n], sched.g[n]) for s in range(1, art.n_segments))
 
 
 def _scaled_controller(K: tuple, omega_0: float, y_scale: float) -> tuple[NDArray, ...]:
@@ -110,18 +104,15 @@ def _scaled_controller(K: tuple, omega_0: float, y_scale: float) -> tuple[NDArra
     return Ak / omega_0, Bk * y_scale / r, Ck / r, Dk * y_scale
 
 
-def _peeled(mats: dict[str, NDArray], w_i: float) -> dict[str, NDArray]:
-    """The :func:`_at` matrices of K' from those of K = F_i K' (``synthesis.integral.peel`` per segment)."""
-    segs = [None] if mats["A_e"].ndim == 2 else list(range(mats["A_e"].shape[0]))
-    out: dict[str, list] = {f"{n}_{eg}": [] for n in "ABCD" for eg in "eg"}
-    for s in segs:
-        pick = (lambda M: M) if s is None else (lambda M, s=s: M[s])
-        for eg, w in (("e", w_i), ("g", 0.0)):  # K_e + F K_g = F_i K'(F): the load part has no w_i
-            for n, M in zip("ABCD", peel(*(pick(mats[f"{n}_{eg}"]) for n in "ABCD"), w)):
-                out[f"{n}_{eg}"].append(M)
-    res = {k: (v[0] if segs == [None] else np.stack(v)) for k, v in out.items()}
-    res["knots"] = mats["knots"]
-    return res
+def _peeled(K: PiecewiseAffine, w_i: float) -> PiecewiseAffine:
+    """The schedule of K' from that of K = F_i K' (``synthesis.integral.peel`` per segment)."""
+    out: dict[str, dict[str, list]] = {part: {n: [] for n in CONTINUOUS_NAMES} for part in "eg"}
+    for s in range(K.n_segments):
+        for part, mats, w in (("e", K.e, w_i), ("g", K.g, 0.0)):  # K_e + F K_g = F_i K'(F): the load part has no w_i
+            for n, M in zip(CONTINUOUS_NAMES, peel(*(mats[n][s] for n in CONTINUOUS_NAMES), w)):
+                out[part][n].append(M)
+    return PiecewiseAffine(knots=K.knots, e={n: np.stack(v) for n, v in out["e"].items()},
+                           g={n: np.stack(v) for n, v in out["g"].items()})
 
 
 def _scaled_loop(A, B, C, D, omega_0: float):
@@ -317,7 +308,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     # K = F_i K' (synthesis.integral) is checked as one controller against the plant without F_i
     gp = build_generalized_plant(design, n_ch, augmented=False)
     ctrl = channels[0] if channels is not None else _whole(art)
-    identical = channels is not None and all(np.array_equal(channels[0][k], channels[1][k]) for k in channels[0])
+    identical = channels is not None and channels[0] == channels[1]
     out: dict[str, Any] = {"gamma": art.gamma, "n_loads": n_loads, "F_x_range_N": [art.F_x_min, art.F_x_max],
                            "checked_as": ("one channel (2x2 controller is block diagonal with identical channels)"
                                           if identical else "per channel" if channels else "full 2x2"),
@@ -332,7 +323,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     for i, F in enumerate(loads):
         worst_norm, worst_re = 0.0, -math.inf
         for c in ctrl_list:
-            A, B, C, D = closed_loop(gp.at(F), *_at(c, F))
+            A, B, C, D = closed_loop(gp.at(F), *c.at(F))
             worst_re = max(worst_re, float(np.linalg.eigvals(A).real.max()))
             worst_norm = max(worst_norm, hinf_norm(A, B, C, D, omega_0))
         norms.append(worst_norm)
@@ -441,7 +432,7 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
         loops = []
         for F in loads_N:
             vd = gp1.at(F).scaled(w0, ys).projected(W, V)
-            loops.append(closed_loop(vd, *_scaled_controller(_at(ctrl_c, F), w0, ys)))
+            loops.append(closed_loop(vd, *_scaled_controller(ctrl_c.at(F), w0, ys)))
         if X_cl.shape != loops[0][0].shape:
             cert["error"] = f"recorded X_cl has shape {X_cl.shape}, closed loop has {loops[0][0].shape}"
         else:
@@ -456,8 +447,8 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
                 dense = np.linspace(0.0, 1.0, DENSE_GRID_FACTOR * (len(lams) - 1) + 1)
                 dense_loops = [closed_loop(gp1.at(art.F_x_min + float(lam) * (art.F_x_max - art.F_x_min))
                                            .scaled(w0, ys).projected(W, V),
-                                           *_scaled_controller(_at(ctrl_c, art.F_x_min + float(lam)
-                                                                   * (art.F_x_max - art.F_x_min)), w0, ys))
+                                           *_scaled_controller(ctrl_c.at(art.F_x_min + float(lam)
+                                                                         * (art.F_x_max - art.F_x_min)), w0, ys))
                                for lam in dense]
                 res_dense = [brl_rate_residual([lp], [lam], X_cl, P1, g_cert, rate)
                              for lp, lam in zip(dense_loops, dense)]
@@ -521,7 +512,7 @@ def figure7(art: ControllerArtifact, design: DesignParams, path, loads_N=None) -
         H_ol = freqresp(plant.A(F), plant.B_d, plant.C_y, np.zeros((1, 1)), w)[:, 0, 0]
         ax.loglog(f, np.abs(H_ol), ls, color="0.45", label=f"open loop, {F:.0f} N")
         if ctrl is not None:
-            Ak, Bk, Ck, Dk = _at(ctrl, F)
+            Ak, Bk, Ck, Dk = ctrl.at(F)
             A = np.block([[plant.A(F) + plant.B_u @ Dk @ plant.C_y, plant.B_u @ Ck], [Bk @ plant.C_y, Ak]])
             B = np.vstack([plant.B_d, np.zeros((Ak.shape[0], 1))])
             C = np.hstack([plant.C_y, np.zeros((1, Ak.shape[0]))])

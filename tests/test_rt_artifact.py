@@ -550,3 +550,62 @@ def test_load_refuses_a_limits_of_the_wrong_type(art, tmp_path):
     p = art.save(tmp_path / "c.npz")
     with pytest.raises(TypeError, match="limits: expected an ArtifactLimits, got dict"):
         ControllerArtifact.load(p, limits={"max_states": 3})
+
+
+#: python-control's evaluation of C (sI - A)^-1 B + D against ours (np.linalg.solve on the same matrices):
+#: round-off of two LU solves of a well-conditioned 6-state system, relative to the response's size
+TO_CONTROL_RTOL = 1e-10
+#: python-control's poles are numpy's eigvals of the same A (same LAPACK call): round-off only
+POLE_RTOL = 1e-12
+
+
+def _response(A, B, C, D, s: complex) -> np.ndarray:
+    return C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D
+
+
+@pytest.mark.parametrize("segments", [1, 3])
+def test_to_control_is_the_frozen_controller(segments):
+    control = pytest.importorskip("control")
+    art = random_artifact(6, seed=3, n_segments=segments, anti_windup=True)
+    w = 2 * np.pi * 120.0  # rad/s
+    for F in (337.0, 2000.0, 5000.0):
+        sys_c = art.to_control(F)
+        assert isinstance(sys_c, control.StateSpace) and sys_c.isctime(strict=True)
+        assert sys_c.input_labels == ["y[0]", "y[1]"] and sys_c.output_labels == ["u[0]", "u[1]"]
+        Kc = art.continuous_at(F)
+        want = _response(*Kc, 1j * w)
+        np.testing.assert_allclose(sys_c(1j * w), want, rtol=0, atol=TO_CONTROL_RTOL * np.abs(want).max())
+        np.testing.assert_allclose(np.sort_complex(sys_c.poles()), np.sort_complex(np.linalg.eigvals(Kc[0])),
+                                   rtol=POLE_RTOL, atol=0)
+        sys_d = art.to_control(F, discrete=True)
+        assert sys_d.dt == art.Ts and sys_d.isdtime(strict=True)
+        Kd = art.discrete_at(F)
+        z = np.exp(1j * w * art.Ts)
+        want = _response(*Kd, z)
+        np.testing.assert_allclose(sys_d(z), want, rtol=0, atol=TO_CONTROL_RTOL * np.abs(want).max())
+        np.testing.assert_allclose(np.sort_complex(sys_d.poles()), np.sort_complex(np.linalg.eigvals(Kd[0])),
+                                   rtol=POLE_RTOL, atol=0)
+
+
+def test_to_control_outside_the_range_extrapolates_like_continuous_at():
+    pytest.importorskip("control")
+    art = random_artifact(4, seed=2, n_segments=2)
+    for F in (100.0, 6000.0):
+        for got, want in zip((art.to_control(F).A, art.to_control(F, discrete=True).A),
+                             (art.continuous_at(F)[0], art.discrete_at(F)[0])):
+            np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("F", [math.nan, math.inf, -math.inf])
+def test_to_control_refuses_a_non_finite_load(F):
+    art = random_artifact(4, seed=2)
+    with pytest.raises(ValueError, match=r"F_x: expected a finite load in N \(design range \[F_x_min, F_x_max\] = "
+                                         r"\[337, 5000\] N\), got (nan|inf|-inf)"):
+        art.to_control(F)
+
+
+def test_to_control_without_python_control_says_what_is_missing(monkeypatch):
+    monkeypatch.setitem(sys.modules, "control", None)  # `import control` now raises ImportError
+    with pytest.raises(ImportError, match=r"ControllerArtifact\.to_control needs python-control \(pip install "
+                                          r"control\)"):
+        random_artifact(4, seed=2).to_control(1000.0)

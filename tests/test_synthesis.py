@@ -406,8 +406,8 @@ def test_the_default_controller_integrates_and_its_dc_loop_gain_is_large():
     assert w_i is not None
     ch = split_channels(art)[0]
     for s in range(art.n_segments):  # the structure: the last state of each channel integrates v
-        peel(*(ch[f"{n}_e"][s] for n in "ABCD"), w_i)
-        peel(*(ch[f"{n}_g"][s] for n in "ABCD"), 0.0)
+        peel(*(ch.e[n][s] for n in "ABCD"), w_i)
+        peel(*(ch.g[n][s] for n in "ABCD"), 0.0)
     m = build_truth_model()
     for F in (1500.0, 2050.0):
         L = np.abs(loop_gain(m, art, F, np.array([1e-3, 1e-2]))[1])

@@ -54,7 +54,7 @@ __all__ = [
     "FORMAT_VERSION",
     "SUPPORTED_FORMAT_VERSIONS",
     "ArtifactError",
-    "ArtifactLimits", "spectral_radius_bound",
+    "ArtifactLimits", "spectral_radius_bound", "read_npz_bounded",
     "ControllerArtifact",
     "DEFAULT_LIMITS",
     "MATRIX_KEYS",
@@ -839,12 +839,26 @@ class _NpyHeader(NamedTuple):
     nbytes: int  #: bytes of data the header declares
 
 
-def _read_npz_bounded(data: bytes, limits: ArtifactLimits) -> dict[str, NDArray]:
+def read_npz_bounded(path: str | os.PathLike[str], *, allowed: frozenset[str], required: frozenset[str],
+                     limits: ArtifactLimits = DEFAULT_LIMITS) -> dict[str, NDArray]:
+    """The arrays of any ``.npz`` file, read the way :meth:`ControllerArtifact.load` reads one.
+
+    File size, zip directory, ``.npy`` headers and data are each bounded by ``limits`` before the
+    next is read; no pickles (object arrays refused); only the keys in ``allowed``, all of
+    ``required``. Used for other documented files (``synthesis.lpv``'s plant and controller
+    files). Raises :class:`ArtifactError` naming what was wrong.
+    """
+    data = _read_file_bounded(pathlib.Path(path), limits)
+    return _read_npz_bounded(data, limits, allowed, required)
+
+
+def _read_npz_bounded(data: bytes, limits: ArtifactLimits, allowed: frozenset[str] | None = None,
+                      required: frozenset[str] | None = None) -> dict[str, NDArray]:
     """The arrays of an ``.npz`` held in ``data``: zip directory, then headers, then data, each bounded."""
     _check_zip_end_record(data)
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
-            members = _check_members(zf, limits)
+            members = _check_members(zf, limits, allowed, required)
             headers = {key: _read_npy_header(zf, info, key) for key, info in members.items()}
             _check_headers(headers, limits)
             return {key: _read_npy_data(zf, members[key], key, headers[key]) for key in members}
@@ -881,7 +895,8 @@ def _check_zip_end_record(data: bytes) -> None:
                             f"{_MAX_CENTRAL_DIRECTORY_BYTES} ({MAX_MEMBERS} members of up to 1 KiB)")
 
 
-def _check_members(zf: zipfile.ZipFile, limits: ArtifactLimits) -> dict[str, zipfile.ZipInfo]:
+def _check_members(zf: zipfile.ZipFile, limits: ArtifactLimits, allowed: frozenset[str] | None = None,
+                   required: frozenset[str] | None = None) -> dict[str, zipfile.ZipInfo]:
     """Key -> member, from the zip directory alone (nothing decompressed): count, names, methods, sizes."""
     infos = zf.infolist()
     if len(infos) > MAX_MEMBERS:
@@ -891,17 +906,21 @@ def _check_members(zf: zipfile.ZipFile, limits: ArtifactLimits) -> dict[str, zip
     for info in infos:
         name = info.filename
         key = name[:-4] if name.endswith(".npy") else name
-        if key not in _ALL_KEYS or not name.endswith(".npy"):
+        if key not in (_ALL_KEYS if allowed is None else allowed) or not name.endswith(".npy"):
             unknown.append(key)
         elif key in members:
             raise ArtifactError(f"zip member '{name}' appears twice; expected one member per key")
         else:
             members[key] = info
     if unknown:
-        raise ArtifactError(f"unknown key(s) {sorted(unknown)}; expected only {sorted(_ALL_KEYS)}")
-    missing = [k for k in MATRIX_KEYS + SCALAR_KEYS + (_META_KEY,) if k not in members]
-    if missing:
-        raise ArtifactError(f"missing key(s) {missing}; expected all of {list(MATRIX_KEYS + SCALAR_KEYS)} and 'meta'")
+        raise ArtifactError(f"unknown key(s) {sorted(unknown)}; expected only "
+                            f"{sorted(_ALL_KEYS if allowed is None else allowed)}")
+    if required is None:
+        missing = [k for k in MATRIX_KEYS + SCALAR_KEYS + (_META_KEY,) if k not in members]
+        if missing:
+            raise ArtifactError(f"missing key(s) {missing}; expected all of {list(MATRIX_KEYS + SCALAR_KEYS)} and 'meta'")
+    elif missing := sorted(k for k in required if k not in members):
+        raise ArtifactError(f"missing key(s) {missing}; expected all of {sorted(required)}")
     cap = limits.max_unpacked_bytes
     for key, info in members.items():
         if info.compress_type not in _ZIP_METHODS:

@@ -291,8 +291,101 @@ def _print_verify_table(r: dict) -> None:
     Console().print(t)
 
 
+def _progress_printer(enabled: bool):
+    if not enabled:
+        return None
+    return lambda msg, frac: print(f"[{100 * frac:3.0f} %] {msg}", file=sys.stderr, flush=True)
+
+
+def _add_lpvsyn(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lpvsyn", help="rate-bounded (or quadratic) LPV H-inf synthesis of a gridded plant file",
+                       description="Synthesise an LPV controller for a gridded plant (.npz, docs/lpv.md): "
+                                   "the smallest gamma of the gridded LMIs, then the controller at "
+                                   "BACKOFF x gamma on the plant's grid.")
+    p.add_argument("plant", metavar="PLANT.npz", help="gridded LPV plant file (docs/lpv.md)")
+    p.add_argument("--quadratic", action="store_true",
+                   help="one Lyapunov matrix, arbitrarily fast parameter (ignore the basis and the rate bound)")
+    p.add_argument("--backoff", type=float, default=None, metavar="B",
+                   help="design level B x gamma_min (>= 1; default 1.02, then 1.1 and 1.5 if the controller fails)")
+    p.add_argument("--constant-R", action="store_true",
+                   help="keep R constant: a controller that does not depend on the parameter's rate")
+    p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel")
+    p.add_argument("--out", metavar="K.npz", help="write the controller file (docs/lpv.md)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (gamma, status, seconds, n_states, ...)")
+    p.set_defaults(func=_cmd_lpvsyn)
+
+
+def _cmd_lpvsyn(args: argparse.Namespace) -> int:
+    from synthesis.gainsched import SynthesisError
+    from synthesis.lpv import LPVError, lpvsyn
+    from synthesis.lpv.files import load_plant, save_controller
+    from synthesis.lpv.syn import DEFAULT_BACKOFF
+
+    if args.backoff is not None and not (math.isfinite(args.backoff) and args.backoff >= 1.0):
+        raise _cli_error(f"--backoff: expected a number >= 1, got {args.backoff}")
+    try:
+        plant = load_plant(args.plant)
+    except LPVError as exc:
+        raise _cli_error(str(exc)) from None
+    kw = {} if args.backoff is None else {"backoff": args.backoff, "backoff_retry": ()}
+    try:
+        res = lpvsyn(plant, quadratic=args.quadratic, constant_R=args.constant_R, solver=args.solver,
+                     progress=_progress_printer(not args.json), **kw)
+    except (SynthesisError, LPVError) as exc:
+        if args.json:
+            print_json({"plant": args.plant, "gamma": None, "status": "failed", "error": str(exc)})
+        else:
+            print(f"lpvsyn: {exc}", file=sys.stderr)
+        return 1
+    out = {"plant": args.plant, **res.summary(), "plant_summary": plant.summary()}
+    if args.out:
+        out["controller_file"] = str(save_controller(res, args.out, {"plant_file": str(args.plant)}))
+    out.setdefault("default_backoff", DEFAULT_BACKOFF)
+    if args.json:
+        print_json(out)
+    else:
+        print(f"gamma = {res.gamma:.6g} (minimum {res.gamma_min:.6g}, frozen LTI bound {res.gamma_lti:.6g}, "
+              f"back-off {res.backoff_used:g}); {res.n_states} controller states on {plant.n_points} grid points; "
+              f"{res.status}; {res.seconds['total']:.1f} s" + (f"; written {out['controller_file']}" if args.out else ""))
+    return 0
+
+
+def _add_lpvnorm(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lpvnorm", help="induced L2 gain bound of a gridded plant closed with an LPV controller",
+                       description="Rate-bounded bounded-real-lemma analysis of lft(PLANT, K) on the plant's grid "
+                                   "(P(rho) on the plant's basis), and the largest frozen H-inf norm there.")
+    p.add_argument("plant", metavar="PLANT.npz")
+    p.add_argument("controller", metavar="K.npz", help="controller file written by beamctl lpvsyn --out")
+    p.add_argument("--quadratic", action="store_true", help="one constant P (arbitrary rate)")
+    p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_lpvnorm)
+
+
+def _cmd_lpvnorm(args: argparse.Namespace) -> int:
+    from synthesis.lpv import LPVError, lpvnorm
+    from synthesis.lpv.files import load_controller, load_plant
+
+    try:
+        plant = load_plant(args.plant)
+        K, gamma_design, _ = load_controller(args.controller)
+        res = lpvnorm(plant, K, quadratic=args.quadratic, solver=args.solver)
+    except LPVError as exc:
+        raise _cli_error(str(exc)) from None
+    out = {"plant": args.plant, "controller": args.controller, **res.summary(), "gamma_design": gamma_design,
+           "n_states_controller": K.n_states}
+    if args.json:
+        print_json(out)
+    else:
+        print(f"lpvnorm = {res.gamma:.6g} ({res.status}; certified {res.certified}); largest frozen H-inf norm "
+              f"{res.max_frozen_hinf:.6g}; design gamma {gamma_design:.6g}; {res.seconds['total']:.1f} s")
+    return 0 if res.certified else 1
+
+
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
     """Register the offline subcommands."""
     _add_model(sub)
     _add_synthesize(sub)
     _add_verify(sub)
+    _add_lpvsyn(sub)
+    _add_lpvnorm(sub)

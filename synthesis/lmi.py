@@ -81,6 +81,11 @@ class SolverChoice:
 
     name: str = "clarabel"
     eps: float = 1e-6
+    #: Clarabel's KKT settings for gridded LPV problems (``synthesis.lpv``): chordal decomposition off and
+    #: static regularisation 1e-6 instead of 1e-8. With the defaults, Clarabel stopped with a numerical
+    #: error at its first iteration on two grid points of the Wu et al. example (at every gamma), and
+    #: solved it with either change (measured). False keeps the beam's problems as they were solved.
+    robust_kkt: bool = False
 
     def __post_init__(self) -> None:
         if self.name not in SOLVERS:
@@ -94,7 +99,10 @@ class SolverChoice:
             with warnings.catch_warnings():
                 # "solution may be inaccurate": every accepted solution is re-checked by the caller
                 warnings.simplefilter("ignore", UserWarning)
-                problem.solve(solver=SOLVERS[self.name], **_SOLVER_OPTIONS[self.name])
+                opts = dict(_SOLVER_OPTIONS[self.name])
+                if self.name == "clarabel" and self.robust_kkt:
+                    opts.update(chordal_decomposition_enable=False, static_regularization_constant=1e-6)
+                problem.solve(solver=SOLVERS[self.name], **opts)
         except cp.SolverError:
             return "error"
         return str(problem.status)

@@ -1,0 +1,421 @@
+"""The gridded, rate-bounded LMIs of LPV synthesis and analysis (cvxpy), for any plant on a grid.
+
+Synthesis (projection form; Wu, Yang, Packard & Becker, IJRNC 6, 1996; Apkarian & Adams, IEEE
+TCST 6, 1998). Find R(rho) = sum_k r_k(rho) R_k and S(rho) = sum_k s_k(rho) S_k such that at every
+grid point rho_i and every extreme rate nu of d rho/dt:
+
+    N_R' [A R + R A' - nu dR/drho, R C1', B1; C1 R, -g I, D11; B1', D11', -g I] N_R < 0
+    N_S' [A' S + S A + nu dS/drho, S B1, C1'; B1' S, -g I, D11'; C1, D11, -g I] N_S < 0
+    [R, alpha I; alpha I, S] >= 0,   R, S <= beta I
+
+(N_R, N_S: bases of the null spaces of [B2', D12'] and [C2, D21], ``synthesis.lmi``). The LMIs
+are affine in nu, so the two rate bounds cover every rate in between; they are imposed on the
+grid only (a gridded condition, as in LPVTools). A basis with zero derivatives makes a matrix
+constant; both constant is the quadratic (arbitrary-rate) problem. The LMIs are linear in g too,
+so g is either minimised (one solve) or fixed (feasibility, for bisection and back-off).
+
+Controller (:func:`reconstruct`): for fixed R, S, one constant M and N(rho) = (I - S R) M'^-1, the
+change of variables of Scherer, Gahinet & Chilali (1997) at every grid point, with the rate terms
+of the closed-loop Lyapunov matrix: Pi_1' dP/dt Pi_1 = [[-dR/dt, -dR/dt S], [-S dR/dt, dS/dt]].
+The controller is rate independent when R is constant; otherwise A_K(rho, nu) = A_K0 + nu A_K1.
+
+Analysis (:func:`analysis_lmi`): the bounded real lemma with P(rho) = sum_k p_k(rho) P_k,
+
+    [dP/dt + A' P + P A, P B, C'; B' P, -g I, D'; C, D, -g I] < 0,   P > 0
+
+at every grid point and extreme rate, g minimised: an upper bound of the induced L2 gain for
+parameter trajectories on the grid's range with the rate bounds (gridded).
+
+Every solution is re-checked with numpy eigenvalues at the returned values; nothing the solver
+reports is trusted on its own.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+import scipy.linalg
+
+from synthesis.genplant import Vertex
+from synthesis.lmi import _ACCEPTED, SolverChoice, _brl, _controller_from_hats, _null_bases, _sgc_lmi, _sym
+
+__all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
+           "analysis_lmi", "analysis_residual", "AnalysisSolution"]
+
+
+@dataclass(frozen=True)
+class Basis:
+    """Basis functions of one Lyapunov matrix on the grid: ``values`` and ``derivs`` (N, k)."""
+
+    values: NDArray[np.float64]
+    derivs: NDArray[np.float64]
+
+    @property
+    def k(self) -> int:
+        return self.values.shape[1]
+
+    @property
+    def constant(self) -> bool:
+        return not np.any(self.derivs)
+
+    @classmethod
+    def constant_on(cls, n_points: int) -> "Basis":
+        return cls(np.ones((n_points, 1)), np.zeros((n_points, 1)))
+
+    def at(self, mats: Sequence, i: int):
+        """sum_k values[i, k] mats[k] (numpy arrays or cvxpy expressions)."""
+        return _combination(mats, self.values[i])
+
+    def rate_at(self, mats: Sequence, i: int):
+        """d/d rho of :meth:`at`: sum_k derivs[i, k] mats[k] (multiply by d rho/dt for the time derivative)."""
+        return _combination(mats, self.derivs[i])
+
+
+def _combination(mats: Sequence, w: NDArray):
+    terms = [float(c) * M for c, M in zip(w, mats) if c != 0.0]
+    if not terms:
+        M = mats[0]
+        return np.zeros(M.shape)
+    out = terms[0]
+    for t in terms[1:]:
+        out = out + t
+    return out
+
+
+def _embed(P, size: int, at: int):
+    """A size x size matrix, zero but for P on the diagonal block starting at ``at`` (numpy or cvxpy)."""
+    n = P.shape[0]
+    if isinstance(P, np.ndarray):
+        out = np.zeros((size, size))
+        out[at:at + n, at:at + n] = P
+        return out
+    Z = np.zeros
+    after = size - at - n
+    return cp.bmat([[Z((at, at)), Z((at, n)), Z((at, after))],
+                    [Z((n, at)), P, Z((n, after))],
+                    [Z((after, at)), Z((after, n)), Z((after, after))]])
+
+
+def _is_zero(M) -> bool:
+    return isinstance(M, np.ndarray) and not np.any(M)
+
+
+class _Projected:
+    """The projected R- and S-LMI of one grid point, with the null-space bases computed once."""
+
+    def __init__(self, v: Vertex):
+        self.v = v
+        self.N_R, self.N_S = _null_bases(v)
+        m1, p1 = v.B1.shape[1], v.C1.shape[0]
+        self.T_R = scipy.linalg.block_diag(self.N_R, np.eye(m1))
+        self.T_S = scipy.linalg.block_diag(self.N_S, np.eye(p1))
+
+    def r_block(self, R, R_dot, gamma, lib):
+        v = self.v
+        m1, p1 = v.B1.shape[1], v.C1.shape[0]
+        bmat = cp.bmat if lib is cp else np.block
+        lyap = v.A @ R + R @ v.A.T if _is_zero(R_dot) else v.A @ R + R @ v.A.T - R_dot
+        M = bmat([[lyap, R @ v.C1.T, v.B1],
+                  [v.C1 @ R, -gamma * np.eye(p1), v.D11],
+                  [v.B1.T, v.D11.T, -gamma * np.eye(m1)]])
+        return self.T_R.T @ M @ self.T_R
+
+    def s_block(self, S, S_dot, gamma, lib):
+        v = self.v
+        m1, p1 = v.B1.shape[1], v.C1.shape[0]
+        bmat = cp.bmat if lib is cp else np.block
+        lyap = v.A.T @ S + S @ v.A if _is_zero(S_dot) else v.A.T @ S + S @ v.A + S_dot
+        M = bmat([[lyap, S @ v.B1, v.C1.T],
+                  [v.B1.T @ S, -gamma * np.eye(m1), v.D11.T],
+                  [v.C1, v.D11, -gamma * np.eye(p1)]])
+        return self.T_S.T @ M @ self.T_S
+
+
+def _synthesis_blocks(proj: Sequence[_Projected], R_k, S_k, bR: Basis, bS: Basis, rates: Sequence[float], gamma,
+                      lib) -> list:
+    """Every projected LMI matrix: per grid point, one per distinct rate term (a constant matrix needs one)."""
+    out = []
+    for i, pj in enumerate(proj):
+        R, S = bR.at(R_k, i), bS.at(S_k, i)
+        dR, dS = bR.rate_at(R_k, i), bS.rate_at(S_k, i)
+        r_rates = (0.0,) if _is_zero(dR) else rates
+        s_rates = (0.0,) if _is_zero(dS) else rates
+        out += [pj.r_block(R, nu * dR if nu else np.zeros(R.shape), gamma, lib) for nu in r_rates]
+        out += [pj.s_block(S, nu * dS if nu else np.zeros(S.shape), gamma, lib) for nu in s_rates]
+    return out
+
+
+def _coupling_points(bR: Basis, bS: Basis) -> range:
+    """Grid points at which [R, alpha I; alpha I, S] >= 0 is imposed: one when both are constant."""
+    return range(1) if bR.constant and bS.constant else range(len(bR.values))
+
+
+@dataclass(frozen=True)
+class GridLMISolution:
+    """Outcome of :func:`solve_synthesis_lmi`: R_k, S_k (None unless accepted), the level, status and check."""
+
+    status: str
+    gamma: float
+    R: tuple | None
+    S: tuple | None
+    seconds: float
+    residual: float  # largest eigenvalue of all LMIs at the returned values (< 0 when accepted); NaN without values
+    coupling_margin: float = float("nan")  # smallest eigenvalue of [R, alpha I; alpha I, S] over the grid
+    alpha: float = 1.0  # the alpha of that coupling
+    build_seconds: float = 0.0
+
+    @property
+    def feasible(self) -> bool:
+        return self.R is not None
+
+    def R_at(self, bR: Basis, i: int) -> NDArray:
+        return bR.at(self.R, i)
+
+    def S_at(self, bS: Basis, i: int) -> NDArray:
+        return bS.at(self.S, i)
+
+
+def synthesis_residual(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates, gamma: float, R_k, S_k,
+                       alpha: float = 1.0, proj=None) -> tuple[float, float]:
+    """(largest eigenvalue of the projected LMIs, smallest eigenvalue of the coupling) at given values."""
+    proj = proj or [_Projected(v) for v in parts]
+    worst = max(float(np.linalg.eigvalsh((L + L.T) / 2).max())
+                for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, gamma, np))
+    n = parts[0].n
+    I = np.eye(n)
+    coupling = min(float(np.linalg.eigvalsh(np.block([[bR.at(R_k, i), alpha * I], [alpha * I, bS.at(S_k, i)]])).min())
+                   for i in _coupling_points(bR, bS))
+    return worst, coupling
+
+
+def solve_synthesis_lmi(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[float],
+                        gamma: float | None, *, alpha: float = 1.0, beta_max: float = 1e6,
+                        maximize_coupling: bool = False, solver: SolverChoice = SolverChoice()) -> GridLMISolution:
+    """The synthesis LMIs of the module docstring at level ``gamma`` (feasibility), or with ``gamma=None``
+    the smallest level (g a variable, minimised in the same solve).
+
+    ``maximize_coupling``: at a fixed ``gamma``, maximise t in [R, alpha I; alpha I, S] >= t I
+    instead of a plain feasibility problem (LPVTools' back-off stage, ``MaxFeas``): I - S R then
+    stays far from singular for the controller reconstruction. (Maximising alpha itself ended in a
+    Clarabel numerical error on the Wu et al. example at every back-off, measured.) A solution is accepted only if every LMI holds at
+    the returned values with margin ``solver.eps / 10``; with g minimised, the accepted level is
+    the returned one (a solver's inaccurate optimum that fails the check is rejected).
+    """
+    t_build = time.perf_counter()
+    n = parts[0].n
+    proj = [_Projected(v) for v in parts]
+    R_k = [cp.Variable((n, n), symmetric=True) for _ in range(bR.k)]
+    S_k = [cp.Variable((n, n), symmetric=True) for _ in range(bS.k)]
+    g = cp.Variable(nonneg=True) if gamma is None else float(gamma)
+    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0]) for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, g, cp)]
+    I = np.eye(n)
+    t = cp.Variable() if maximize_coupling else None
+    for i in _coupling_points(bR, bS):
+        R, S = bR.at(R_k, i), bS.at(S_k, i)
+        cons.append(cp.bmat([[R, alpha * I], [alpha * I, S]]) >> (t * np.eye(2 * n) if t is not None else 0))
+        cons += [R << beta_max * I, S << beta_max * I]
+    if t is not None:
+        objective = cp.Maximize(t)
+    elif gamma is None:
+        objective = cp.Minimize(g)
+    else:
+        objective = cp.Minimize(0)
+    problem = cp.Problem(objective, cons)
+    build = time.perf_counter() - t_build
+    t0 = time.perf_counter()
+    status = solver.solve(problem)
+    dt = time.perf_counter() - t0
+    g_val = float(gamma) if gamma is not None else (float(g.value) if g.value is not None else float("nan"))
+    if status not in _ACCEPTED or R_k[0].value is None or not np.isfinite(g_val):
+        return GridLMISolution(status, g_val, None, None, dt, float("nan"), build_seconds=build)
+    Rv = tuple((X.value + X.value.T) / 2 for X in R_k)
+    Sv = tuple((X.value + X.value.T) / 2 for X in S_k)
+    res, coup = synthesis_residual(parts, bR, bS, rates, g_val, Rv, Sv, alpha, proj)
+    if res < -solver.eps / 10 and coup >= 0:
+        return GridLMISolution(status, g_val, Rv, Sv, dt, res, coup, alpha, build_seconds=build)
+    return GridLMISolution(f"{status}_rejected", g_val, None, None, dt, res, coup, alpha, build_seconds=build)
+
+
+# --- controller ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class GridController:
+    """The controller at the grid points: ``A_K[i] + nu A_K_rate[i]``, ``B_K[i]``, ``C_K[i]``, ``D_K[i]``.
+
+    ``A_K_rate`` is zero when R is constant (a rate-independent controller). ``residuals[i]`` is the
+    largest eigenvalue of the closed-loop rate-bounded BRL at grid point i over both rates (< 0: holds).
+    """
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    C: NDArray[np.float64]
+    D: NDArray[np.float64]
+    A_rate: NDArray[np.float64]
+    residuals: tuple
+    statuses: tuple
+    seconds: float
+    P_cl: tuple = field(default=(), repr=False)  # closed-loop Lyapunov matrix at each grid point
+
+    @property
+    def rate_dependent(self) -> bool:
+        return bool(np.any(self.A_rate))
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[1]
+
+
+def _sgc_with_rates(v: Vertex, X, Y, gamma: float, hats, dX, dY, nu: float, lib):
+    """SGC LMI (``synthesis.lmi._sgc_lmi``) plus nu * [[-dY, 0], [0, dX]] on its Lyapunov blocks."""
+    L = _sgc_lmi(v, X, Y, gamma, *hats, lib)
+    size, n = L.shape[0], v.n
+    if nu and not _is_zero(dY):
+        L = L + _embed(-nu * dY, size, 0)
+    if nu and not _is_zero(dX):
+        L = L + _embed(nu * dX, size, n)
+    return L
+
+
+def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[float], gamma: float, R_k, S_k,
+                M: NDArray, *, solver: SolverChoice = SolverChoice()) -> GridController:
+    """The controller at every grid point for fixed R(rho), S(rho) and a constant M (see the module docstring).
+
+    One small SDP per grid point: SGC variables that meet the BRL at both rates, the smallest
+    ||A_K||_F among them (bounds the controller's pole magnitudes for a later discretisation).
+    Raises RuntimeError when a solve fails or a BRL does not hold a posteriori.
+    """
+    n = parts[0].n
+    p2, m2 = parts[0].C2.shape[0], parts[0].B2.shape[1]
+    A_l, B_l, C_l, D_l, A_r, res_l, st_l, P_l = [], [], [], [], [], [], [], []
+    t_all = 0.0
+    MinvT = np.linalg.inv(M.T)
+    for i, v in enumerate(parts):
+        X, Y = bS.at(S_k, i), bR.at(R_k, i)
+        dX, dY = bS.rate_at(S_k, i), bR.rate_at(R_k, i)
+        N = (np.eye(n) - X @ Y) @ MinvT
+        hats = (cp.Variable((n, n)), cp.Variable((n, p2)), cp.Variable((m2, n)), cp.Variable((m2, p2)))
+        use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
+        cons = []
+        for nu in use_rates:
+            L = _sym(_sgc_with_rates(v, X, Y, gamma, hats, dX, dY, nu, cp))
+            cons.append(L << -solver.eps * np.eye(L.shape[0]))
+        A_K, *_ = _controller_from_hats(v, X, Y, M, N, *hats)
+        t0 = time.perf_counter()
+        status = solver.solve(cp.Problem(cp.Minimize(cp.norm(A_K, "fro")), cons))
+        t_all += time.perf_counter() - t0
+        if status not in _ACCEPTED or hats[0].value is None:
+            raise RuntimeError(f"controller reconstruction failed at grid point {i}: solver status {status!r}")
+        hv = tuple(h.value for h in hats)
+        worst = max(float(np.linalg.eigvalsh(_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np))).max())
+                    for nu in use_rates)
+        if not worst < 0:
+            raise RuntimeError(f"controller reconstruction at grid point {i}: the BRL does not hold a posteriori "
+                               f"(largest eigenvalue {worst:.3g}, solver status {status!r})")
+        AK, BK, CK, DK = _controller_from_hats(v, X, Y, M, N, *hv)
+        # A^ = A^_var + nu S dR/drho (the -S dR/dt of the Lyapunov term moved into the variable)
+        AK_rate = np.linalg.inv(N) @ (X @ dY) @ MinvT if not _is_zero(dY) else np.zeros((n, n))
+        A_l.append(AK); B_l.append(BK); C_l.append(CK); D_l.append(DK); A_r.append(AK_rate)
+        res_l.append(worst); st_l.append(status)
+        P_l.append(_closed_loop_lyapunov(X, Y, M, N))
+    return GridController(A=np.stack(A_l), B=np.stack(B_l), C=np.stack(C_l), D=np.stack(D_l), A_rate=np.stack(A_r),
+                          residuals=tuple(res_l), statuses=tuple(st_l), seconds=t_all, P_cl=tuple(P_l))
+
+
+def _sym_np(L: NDArray) -> NDArray:
+    return (L + L.T) / 2
+
+
+def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDArray[np.float64]:
+    """X_cl with X_cl Pi_1 = Pi_2, Pi_1 = [[Y, I], [M', 0]], Pi_2 = [[I, X], [0, N']] (states [plant, controller])."""
+    k = X.shape[0]
+    I, Z = np.eye(k), np.zeros((k, k))
+    Pi1 = np.block([[Y, I], [M.T, Z]])
+    Pi2 = np.block([[I, X], [Z, N.T]])
+    X_cl = np.linalg.solve(Pi1.T, Pi2.T).T
+    return (X_cl + X_cl.T) / 2
+
+
+# --- analysis -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AnalysisSolution:
+    """Outcome of :func:`analysis_lmi`: the certified level (NaN unless accepted), P_k, status and check."""
+
+    status: str
+    gamma: float
+    P: tuple | None
+    seconds: float
+    residual: float
+    build_seconds: float = 0.0
+
+    @property
+    def certified(self) -> bool:
+        return self.P is not None
+
+
+def _analysis_blocks(loops: Sequence[Sequence[tuple]], bP: Basis, rates, P_k, gamma, lib) -> list:
+    """BRL matrices: ``loops[i][j]`` is the closed loop at grid point i and rate ``rates[j]``."""
+    out = []
+    for i, per_rate in enumerate(loops):
+        P, dP = bP.at(P_k, i), bP.rate_at(P_k, i)
+        for j, nu in enumerate(rates if (len(per_rate) > 1 or not _is_zero(dP)) else (0.0,)):
+            A, B, C, D = per_rate[j if len(per_rate) > 1 else 0]
+            L = _brl(A, B, C, D, P, gamma, lib)
+            if nu and not _is_zero(dP):
+                L = L + _embed(nu * dP, L.shape[0], 0)
+            out.append(L)
+    return out
+
+
+def analysis_residual(loops, bP: Basis, rates, P_k, gamma: float, x_min: float = 0.0) -> float:
+    """Largest eigenvalue of all BRLs and of x_min I - P(rho_i) at given values (negative: certified)."""
+    worst = max(float(np.linalg.eigvalsh(_sym_np(L)).max()) for L in _analysis_blocks(loops, bP, rates, P_k, gamma, np))
+    for i in range(len(loops)):
+        worst = max(worst, x_min - float(np.linalg.eigvalsh(bP.at(P_k, i)).min()))
+    return worst
+
+
+def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[float], gamma: float | None = None, *,
+                 x_min: float = 1e-6, x_max: float | None = None,
+                 solver: SolverChoice = SolverChoice()) -> AnalysisSolution:
+    """The rate-bounded BRL on the grid: minimise g (``gamma=None``) or check a given level.
+
+    ``loops[i]``: a list of closed loops (A, B, C, D) at grid point i: one (a rate-independent
+    controller), or one per rate of ``rates`` (a controller that depends on d rho/dt).
+    P(rho_i) >= x_min I.
+    """
+    t_build = time.perf_counter()
+    n = loops[0][0][0].shape[0]
+    P_k = [cp.Variable((n, n), symmetric=True) for _ in range(bP.k)]
+    g = cp.Variable(nonneg=True) if gamma is None else float(gamma)
+    use_rates, use_loops = rates, loops
+    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
+            for L in _analysis_blocks(use_loops, bP, use_rates, P_k, g, cp)]
+    for i in (range(1) if bP.constant else range(len(loops))):
+        P = bP.at(P_k, i)
+        cons.append(P >> x_min * np.eye(n))
+        if x_max is not None:
+            cons.append(P << x_max * np.eye(n))
+    problem = cp.Problem(cp.Minimize(g) if gamma is None else cp.Minimize(0), cons)
+    build = time.perf_counter() - t_build
+    t0 = time.perf_counter()
+    status = solver.solve(problem)
+    dt = time.perf_counter() - t0
+    g_val = float(gamma) if gamma is not None else (float(g.value) if g.value is not None else float("nan"))
+    if status not in _ACCEPTED or P_k[0].value is None or not np.isfinite(g_val):
+        return AnalysisSolution(status, float("nan"), None, dt, float("nan"), build)
+    Pv = tuple(_sym_np(P.value) for P in P_k)
+    res = analysis_residual(use_loops, bP, use_rates, Pv, g_val)
+    if res < 0:
+        return AnalysisSolution(status, g_val, Pv, dt, res, build)
+    # an optimum on the boundary (the solver's accuracy): accept the smallest level slightly above it that checks
+    for factor in (1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2):
+        res_f = analysis_residual(use_loops, bP, use_rates, Pv, g_val * factor)
+        if res_f < 0:
+            return AnalysisSolution(status, g_val * factor, Pv, dt, res_f, build)
+    return AnalysisSolution(f"{status}_rejected", float("nan"), None, dt, res, build)

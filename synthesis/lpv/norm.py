@@ -1,0 +1,91 @@
+"""``lpvnorm``: an upper bound of the induced L2 gain of a gridded LPV closed loop (rate-bounded BRL).
+
+The closed loop of a plant and a controller on the plant's grid (the controller interpolated
+there if its own grid differs), P(rho) on the plant's basis (or a given one), the BRL imposed at
+every grid point and both extreme rates (``synthesis.lpv.lmis.analysis_lmi``), g minimised in one
+solve and re-checked by eigenvalues. Beside it, the largest frozen-rho H-inf norm on the same
+grid (python-control), a lower bound of any such upper bound.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from synthesis.lmi import SolverChoice, closed_loop
+from synthesis.lpv.lmis import Basis, analysis_lmi
+from synthesis.lpv.syn import LPVController
+from synthesis.lpv.system import GriddedLPV, LPVError
+
+__all__ = ["lpvnorm", "LPVNormResult", "closed_loops", "frozen_hinf"]
+
+
+@dataclass
+class LPVNormResult:
+    gamma: float            # certified upper bound (NaN when the LMI was not solved)
+    status: str
+    certified: bool
+    residual: float
+    max_frozen_hinf: float  # largest frozen-rho H-inf norm on the grid (NaN when not computed)
+    quadratic: bool
+    seconds: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {"gamma": self.gamma, "status": self.status, "certified": self.certified, "residual": self.residual,
+                "max_frozen_hinf": self.max_frozen_hinf, "quadratic": self.quadratic,
+                "seconds": self.seconds.get("total"), "seconds_by_stage": dict(self.seconds)}
+
+
+def closed_loops(plant: GriddedLPV, K: LPVController, rates) -> list[list[tuple]]:
+    """The closed loop (A, B, C, D) at every grid point: one per rate when K depends on the rate."""
+    if K.B.shape[2] != plant.n_y or K.C.shape[1] != plant.n_u:
+        raise LPVError(f"controller has {K.B.shape[2]} inputs and {K.C.shape[1]} outputs; the plant has "
+                       f"n_y = {plant.n_y} measurements and n_u = {plant.n_u} controls")
+    out = []
+    for i, r in enumerate(plant.rho):
+        v = plant.partition(i)
+        per = rates if K.rate_dependent else (0.0,)
+        out.append([closed_loop(v, *K.at(float(r), nu)) for nu in per])
+    return out
+
+
+def frozen_hinf(loops: list[list[tuple]]) -> float:
+    """Largest H-inf norm of the frozen closed loops (inf if one is unstable)."""
+    import control
+
+    worst = 0.0
+    for per in loops:
+        for A, B, C, D in per:
+            if np.linalg.eigvals(A).real.max() >= 0:
+                return float("inf")
+            worst = max(worst, float(control.norm(control.ss(A, B, C, D), p="inf", tol=1e-6)))
+    return worst
+
+
+def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, basis: Basis | None = None,
+            solver: str = "clarabel", eps: float = 1e-7, x_min: float = 1e-6, frozen: bool = True) -> LPVNormResult:
+    """Induced L2 gain bound of lft(plant, K) on the plant's grid and rate bounds.
+
+    ``quadratic``: one P for all rho (arbitrary rate). ``basis``: P's basis (default the plant's).
+    """
+    t_all = time.perf_counter()
+    bP = basis or (Basis.constant_on(plant.n_points) if quadratic or plant.quadratic
+                   else Basis(plant.basis, plant.basis_deriv))
+    rates = (0.0,) if bP.constant and not K.rate_dependent else plant.rates
+    loops = closed_loops(plant, K, rates)
+    seconds = {}
+    t0 = time.perf_counter()
+    # frozen norms at rate 0 only: a frozen loop at a non-zero rate need not even be stable (its BRL has
+    # the dP/dt term; measured on the Wu et al. example: one at rho_dot = +5 has a pole at +0.13)
+    mf = frozen_hinf(closed_loops(plant, K, (0.0,))) if frozen else float("nan")
+    seconds["frozen"] = time.perf_counter() - t0
+    if not np.isfinite(mf):
+        seconds["total"] = time.perf_counter() - t_all
+        return LPVNormResult(float("nan"), "unstable frozen closed loop", False, float("nan"), mf, bP.constant, seconds)
+    sol = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=SolverChoice(solver, eps, robust_kkt=True))
+    seconds["lmi"] = sol.seconds
+    seconds["build"] = sol.build_seconds
+    seconds["total"] = time.perf_counter() - t_all
+    return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds)

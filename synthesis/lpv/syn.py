@@ -1,0 +1,315 @@
+"""``lpvsyn``: rate-bounded (or quadratic) H-inf output-feedback synthesis for a gridded LPV plant.
+
+The route, as in LPVTools' ``lpvsyn`` with its default ``BackOff`` method:
+
+1. The smallest level g_min of the synthesis LMIs (``synthesis.lpv.lmis``): g is a variable of
+   the same SDP, minimised in one solve and re-checked by eigenvalues. If the solver's optimum
+   fails that check, a bisection on the fixed-level problem from there (``SynthesisOptions``'
+   bisection of ``synthesis.gainsched``) finds it instead.
+2. Back-off: at g = ``backoff`` x g_min, the solution that maximises the smallest eigenvalue of
+   [R, I; I, S] (the best-conditioned I - S R), so that the controller is well conditioned.
+3. The controller at every grid point (``lmis.reconstruct``), rate independent when R is constant
+   (``constant_R=True``, or the quadratic problem).
+
+``gamma`` of the result is the certified level of the controller (the back-off level);
+``gamma_min`` is what LPVTools calls ``Info.MinGamma``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rt_core.schedule import PiecewiseAffine
+from synthesis.gainsched import SynthesisError, lyapunov_factors
+from synthesis.lmi import SolverChoice, rs_balancing
+from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthesis_lmi
+from synthesis.genplant import Vertex
+from synthesis.lpv.system import GriddedLPV, LPVError
+
+__all__ = ["lpvsyn", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
+
+#: LPVTools' tutorial uses 1.02; its default is 1.15. The back-off buys the controller's conditioning.
+DEFAULT_BACKOFF = 1.02
+_NAMES = ("A", "A_rate", "B", "C", "D")
+
+
+@dataclass(frozen=True)
+class LPVController:
+    """A controller on the grid ``rho``: ``x_K' = (A + rho_dot A_rate) x_K + B y``, ``u = C x_K + D y``.
+
+    Between grid points the matrices are interpolated linearly (:meth:`at`); a gridded design is
+    certified at the grid points (``lpvnorm`` on a denser grid measures in between).
+    """
+
+    rho: NDArray[np.float64]
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    C: NDArray[np.float64]
+    D: NDArray[np.float64]
+    A_rate: NDArray[np.float64]
+    name: str = "rho"
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def rate_dependent(self) -> bool:
+        return bool(np.any(self.A_rate))
+
+    def at(self, rho: float, rate: float = 0.0) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(A_K, B_K, C_K, D_K) at parameter value ``rho`` (clamped to the grid) and rate ``rate``."""
+        if len(self.rho) == 1:
+            A, A_rate, B, C, D = (getattr(self, k)[0] for k in _NAMES)
+        else:
+            A, A_rate, B, C, D = self._schedule.at(float(rho), _NAMES)
+        return A + float(rate) * A_rate, B, C, D
+
+    @functools.cached_property
+    def _schedule(self) -> PiecewiseAffine:
+        return PiecewiseAffine.through(self.rho, [{k: getattr(self, k)[i] for k in _NAMES} for i in range(len(self.rho))])
+
+    def to_control(self, rho: float, rate: float = 0.0):
+        """The frozen controller at ``rho`` (and ``rate``) as a python-control ``StateSpace``."""
+        import control
+
+        return control.ss(*self.at(rho, rate))
+
+    @classmethod
+    def from_grid(cls, rho: NDArray, k: GridController, name: str = "rho") -> "LPVController":
+        return cls(rho=np.asarray(rho, dtype=float), A=k.A, B=k.B, C=k.C, D=k.D, A_rate=k.A_rate, name=name)
+
+
+@dataclass
+class LPVSynResult:
+    """What :func:`lpvsyn` found."""
+
+    gamma: float            # certified level of ``controller`` (the back-off level)
+    gamma_min: float        # smallest level of the LMIs found (LPVTools' Info.MinGamma)
+    status: str             # "optimal", "verified_inaccurate" (accepted after the eigenvalue check)
+    controller: LPVController
+    backoff_used: float
+    quadratic: bool
+    constant_R: bool
+    residuals: tuple        # largest closed-loop BRL eigenvalue per grid point (< 0)
+    coupling_margin: float  # smallest eigenvalue of [R, alpha I; alpha I, S] at the design level
+    gamma_lti: float = float("nan")  # largest frozen-rho LTI optimum on the grid (hinfsyn): a lower bound
+    seconds: dict = field(default_factory=dict)
+    log: list = field(default_factory=list)
+    lyapunov: dict = field(default_factory=dict, repr=False)  # R_k, S_k, M, the bases: for analysis and tests
+
+    @property
+    def n_states(self) -> int:
+        return self.controller.n_states
+
+    def summary(self) -> dict:
+        return {"gamma": self.gamma, "gamma_min": self.gamma_min, "gamma_lti": self.gamma_lti, "status": self.status,
+                "seconds": self.seconds.get("total"), "seconds_by_stage": dict(self.seconds),
+                "n_states": self.n_states, "backoff": self.backoff_used, "quadratic": self.quadratic,
+                "constant_R": self.constant_R, "rate_dependent_controller": self.controller.rate_dependent,
+                "coupling_margin": self.coupling_margin, "max_brl_residual": max(self.residuals),
+                "grid": self.controller.rho.tolist(), "solves": self.log}
+
+
+def _normalised(parts: list[Vertex]) -> tuple[list[Vertex], list[NDArray], list[NDArray]]:
+    """Controls and measurements rescaled so that D12 has orthonormal columns and D21 orthonormal rows.
+
+    ``u = T_u u~``, ``y~ = T_y y`` at each grid point (LPVTools' ``orthog4syn`` does the same): the
+    closed loops are the same set, and the LMIs' null-space bases no longer mix states and outputs
+    at ratios like 1 : 2800 (the Wu et al. example's D12 = I/280 made Clarabel stop with a numerical
+    error at its first iteration, measured). The controller found for the rescaled plant is
+    ``K = T_u K~ T_y``.
+    """
+    out, T_u, T_y = [], [], []
+    for i, v in enumerate(parts):
+        U, sv, Vt = np.linalg.svd(v.D12, full_matrices=False)
+        if v.D12.shape[0] < v.D12.shape[1] or sv.min() <= 1e-12 * max(1.0, sv.max()):
+            raise LPVError(f"D12 at grid point {i} has rank < n_u = {v.D12.shape[1]} (singular values {sv.tolist()}): "
+                           f"every control must reach the performance outputs z (weight the controls)")
+        U2, sv2, V2t = np.linalg.svd(v.D21, full_matrices=False)
+        if v.D21.shape[1] < v.D21.shape[0] or sv2.min() <= 1e-12 * max(1.0, sv2.max()):
+            raise LPVError(f"D21 at grid point {i} has rank < n_y = {v.D21.shape[0]} (singular values "
+                           f"{sv2.tolist()}): every measurement needs noise from w (add a sensor noise input)")
+        Tu = Vt.T / sv
+        Ty = (U2 / sv2).T
+        T_u.append(Tu)
+        T_y.append(Ty)
+        out.append(Vertex(A=v.A, B1=v.B1, B2=v.B2 @ Tu, C1=v.C1, C2=Ty @ v.C2, D11=v.D11, D12=v.D12 @ Tu,
+                          D21=Ty @ v.D21))
+    return out, T_u, T_y
+
+
+def _unscaled(k: GridController, T_u: list[NDArray], T_y: list[NDArray]) -> GridController:
+    """The controller of the plant before :func:`_normalised`: B_K T_y, T_u C_K, T_u D_K T_y."""
+    B = np.stack([Bk @ Ty for Bk, Ty in zip(k.B, T_y)])
+    C = np.stack([Tu @ Ck for Ck, Tu in zip(k.C, T_u)])
+    D = np.stack([Tu @ Dk @ Ty for Dk, Tu, Ty in zip(k.D, T_u, T_y)])
+    return dataclasses.replace(k, B=B, C=C, D=D)
+
+
+def lti_lower_bound(plant: GriddedLPV) -> float:
+    """max over the grid of python-control's hinfsyn optimum: no LPV level can be below it (0 if unavailable)."""
+    import control
+
+    best = 0.0
+    for i in range(plant.n_points):
+        try:
+            _, _, g, _ = control.hinfsyn(plant.frozen(i), plant.n_y, plant.n_u)
+        except Exception:  # hinfsyn's own assumptions (e.g. a stabilisability test) are not ours: no bound
+            continue
+        if math.isfinite(float(g)):
+            best = max(best, float(g))
+    return best
+
+
+def _bisect(feasible: Callable, lo: float, first, rtol: float, say) -> tuple[float, object]:
+    """Smallest level shown feasible, between the LTI bound ``lo`` and an upper level found from ``first``."""
+    hi = first.gamma if math.isfinite(first.gamma) and first.gamma > lo else max(2 * lo, 1.0)
+    best = feasible(hi)
+    n = 0
+    while not best.feasible:
+        lo, hi = hi, hi * 2.0
+        if hi > 1e6 or n > 20:
+            raise SynthesisError(f"lpvsyn: no feasible level found up to {lo:.3g} (last status {best.status})")
+        best = feasible(hi)
+        n += 1
+    lo = lo if lo > 0 else hi / 4
+    while hi / lo > 1 + rtol:
+        mid = math.sqrt(lo * hi)
+        sol = feasible(mid)
+        if sol.feasible:
+            hi, best = mid, sol
+        else:
+            lo = mid
+        say(f"bisection: gamma in [{lo:.5g}, {hi:.5g}]", 0.1 + 0.4 * min(1.0, math.log(2) / max(1e-9, math.log(hi / lo))))
+    return hi, best
+
+
+def bases_of(plant: GriddedLPV, quadratic: bool, constant_R: bool) -> tuple[Basis, Basis]:
+    """(basis of R, basis of S) for a synthesis on ``plant``."""
+    N = plant.n_points
+    bS = Basis.constant_on(N) if quadratic or plant.quadratic else Basis(plant.basis, plant.basis_deriv)
+    bR = Basis.constant_on(N) if constant_R or bS.constant else bS
+    return bR, bS
+
+
+def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAULT_BACKOFF,
+           backoff_retry: tuple[float, ...] = (1.1, 1.5), constant_R: bool = False, solver: str = "clarabel",
+           eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01,
+           progress: Callable[[str, float], None] | None = None) -> LPVSynResult:
+    """Rate-bounded (default) or quadratic (``quadratic=True``) H-inf synthesis on the plant's grid.
+
+    Parameters
+    ----------
+    plant
+        The generalised plant (controls last ``n_u`` inputs, measurements last ``n_y`` outputs, D22 = 0),
+        its rate bounds and the basis of the Lyapunov matrices.
+    quadratic
+        Ignore the basis and the rate bound: one Lyapunov matrix, arbitrarily fast rho(t).
+    backoff
+        The design level is ``backoff * gamma_min`` (>= 1; LPVTools' BackOffFactor). Then each of
+        ``backoff_retry`` if the controller reconstruction fails at a level.
+    constant_R
+        Keep R (the matrix of the LMI projected on the control null space) constant: the controller
+        then does not depend on d rho/dt. Default False: R and S share the plant's basis, as in
+        LPVTools, and the controller's A depends affinely on the rate.
+    solver, eps
+        ``"clarabel"`` or ``"scs"``; margin on the strict LMIs.
+    beta_max
+        Bound on R and S (X, Y in LPVTools, which bounds them by 1e6 too).
+    gamma_rtol
+        Relative tolerance of the fallback bisection, when the minimising solve is not accepted.
+
+    Raises
+    ------
+    SynthesisError
+        When no level up to 1e6 is feasible, or the controller cannot be reconstructed at any back-off.
+    """
+    if not (math.isfinite(backoff) and backoff >= 1.0) or any(not b >= 1.0 for b in backoff_retry):
+        raise ValueError(f"backoff: expected a number >= 1, got {backoff} (retries {backoff_retry})")
+    say = progress or (lambda msg, frac: None)
+    choice = SolverChoice(solver, eps, robust_kkt=True)
+    t_all = time.perf_counter()
+    parts, T_u, T_y = _normalised(plant.partitions())
+    bR, bS = bases_of(plant, quadratic, constant_R)
+    rates = (0.0,) if bS.constant and bR.constant else plant.rates
+    seconds: dict[str, float] = {}
+    log: list[dict] = []
+
+    def feasible(g: float):
+        sol = solve_synthesis_lmi(parts, bR, bS, rates, g, beta_max=beta_max, solver=choice)
+        log.append({"stage": "feasibility", "gamma": g, "status": sol.status,
+                    "feasible": sol.feasible, "seconds": sol.seconds})
+        return sol
+
+    # 1. the smallest level: a lower bound from the frozen LTI problems, an upper one from one
+    # minimising solve, then bisection of the fixed-level problem between them (Clarabel answers those
+    # cleanly; its minimising solve ends inaccurate on the Wu et al. example, 20 % above the optimum)
+    t0 = time.perf_counter()
+    lo = lti_lower_bound(plant)
+    seconds["lti_bound"] = time.perf_counter() - t0
+    say(f"frozen LTI lower bound {lo:.5g}; minimising gamma", 0.05)
+    t1 = time.perf_counter()
+    first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
+    log.append({"stage": "min_gamma", "gamma": first.gamma, "status": first.status, "feasible": first.feasible,
+                "seconds": first.seconds, "build_seconds": first.build_seconds})
+    if first.feasible and first.status == "optimal":
+        g_min, best = first.gamma, first
+    else:
+        g_min, best = _bisect(feasible, lo, first, gamma_rtol, say)
+    seconds["min_gamma"] = time.perf_counter() - t1
+    say(f"gamma_min = {g_min:.5g}", 0.5)
+
+    # 2-3. back-off and controller
+    t0 = time.perf_counter()
+    failures = []
+    ctrl = design = None
+    for b in (backoff, *backoff_retry):
+        g_d = b * g_min
+        design = solve_synthesis_lmi(parts, bR, bS, rates, g_d, beta_max=beta_max, maximize_coupling=True,
+                                     solver=choice)
+        log.append({"stage": "backoff", "gamma": g_d, "status": design.status, "feasible": design.feasible,
+                    "seconds": design.seconds, "coupling_margin": design.coupling_margin})
+        if not design.feasible:  # the maximisation was not accepted: any feasible point at this level
+            design = feasible(g_d)
+        if not design.feasible:
+            failures.append(f"back-off {b}: the LMIs at {g_d:.5g} were not solved ({design.status})")
+            continue
+        # reconstruct where R and S are equal and diagonal at the middle grid point (the beam's route does
+        # the same): M and N then share the conditioning of I - S R evenly
+        mid = plant.n_points // 2
+        T, _ = rs_balancing(bR.at(design.R, mid), bS.at(design.S, mid))
+        Ti = np.linalg.inv(T)
+        parts_b = [v.transformed(T) for v in parts]
+        R_b = tuple(Ti @ R @ Ti.T for R in design.R)
+        S_b = tuple(T.T @ S @ T for S in design.S)
+        M, _ = lyapunov_factors(bS.at(S_b, mid), bR.at(R_b, mid))
+        try:
+            t1 = time.perf_counter()
+            ctrl = reconstruct(parts_b, bR, bS, rates, g_d, R_b, S_b, M, solver=choice)
+            seconds["reconstruction"] = time.perf_counter() - t1
+        except RuntimeError as exc:
+            failures.append(f"back-off {b}: {exc}")
+            continue
+        break
+    if ctrl is None:
+        raise SynthesisError("lpvsyn: no controller: " + "; ".join(failures))
+    seconds["backoff"] = time.perf_counter() - t0 - seconds.get("reconstruction", 0.0)
+    seconds["total"] = time.perf_counter() - t_all
+    say(f"controller at gamma = {g_d:.5g}", 1.0)
+    statuses = {design.status, best.status, *ctrl.statuses}
+    return LPVSynResult(
+        gamma=g_d, gamma_min=g_min, status="optimal" if statuses == {"optimal"} else "verified_inaccurate",
+        controller=LPVController.from_grid(plant.rho, _unscaled(ctrl, T_u, T_y), plant.name), backoff_used=b,
+        quadratic=bS.constant and bR.constant, constant_R=bR.constant, residuals=ctrl.residuals,
+        coupling_margin=float(design.coupling_margin), seconds=seconds, log=log, gamma_lti=lo,
+        lyapunov={"R": R_b, "S": S_b, "M": M, "T": T, "basis_R": bR, "basis_S": bS, "rates": rates,
+                  "P_cl": ctrl.P_cl})

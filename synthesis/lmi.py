@@ -212,14 +212,19 @@ def _interpolated(v0: Vertex, v1: Vertex, lam: float) -> Vertex:
                   D12=v0.D12, D21=v0.D21)
 
 
-def _rate_bounded_blocks(v0: Vertex, v1: Vertex, R, S0, S1, gamma: float, rate: float, grid: NDArray, lib) -> list:
-    """R-LMIs at both vertices; S-LMIs with S(lam) = S0 + lam S1 and +-rate * S1 at every grid point."""
-    out = [_r_block(v, R, gamma, lib) for v in (v0, v1)]
-    for lam in grid:
-        v = _interpolated(v0, v1, float(lam))
-        S = S0 + float(lam) * S1
-        out += [_s_block(v, S, gamma, lib, S_dot=sign * rate * S1) for sign in (1.0, -1.0)]
-    return out
+def _as_gridded(vertices: Sequence[Vertex], grid: NDArray, rate: float):
+    """The beam's two-vertex problem on the general LPV API: the grid's plants, R constant, S(lam) = S0 + lam S1.
+
+    Returns (parts, basis of R, basis of S, rates, the two end points): the R-LMIs and the coupling
+    are imposed at the ends only (A, S affine in lam, R constant: the LMIs are affine in lam there).
+    """
+    from synthesis.lpv.lmis import Basis  # synthesis.lpv builds on this module; imported when used
+
+    v0, v1 = vertices
+    lams = np.asarray(grid, dtype=float)
+    parts = [_interpolated(v0, v1, float(lam)) for lam in lams]
+    bS = Basis(np.column_stack([np.ones_like(lams), lams]), np.column_stack([np.zeros_like(lams), np.ones_like(lams)]))
+    return parts, Basis.constant_on(len(lams)), bS, (rate, -rate), (0, len(lams) - 1)
 
 
 @dataclass(frozen=True)
@@ -242,13 +247,12 @@ class RateBoundedSolution:
 def rate_bounded_residual(vertices: Sequence[Vertex], gamma: float, rate: float, grid: NDArray, R: NDArray,
                           S0: NDArray, S1: NDArray, alpha: float = 1.0) -> float:
     """Largest eigenvalue over all LMIs of :func:`solve_rs_rate_bounded` at given values (negative: all hold)."""
-    v0, v1 = vertices
-    worst = max(float(np.linalg.eigvalsh((L + L.T) / 2).max())
-                for L in _rate_bounded_blocks(v0, v1, R, S0, S1, gamma, rate, grid, np))
-    I = np.eye(R.shape[0])
-    for lam in (0.0, 1.0):
-        worst = max(worst, -float(np.linalg.eigvalsh(np.block([[R, alpha * I], [alpha * I, S0 + lam * S1]])).min()))
-    return worst
+    from synthesis.lpv.lmis import synthesis_residual
+
+    parts, bR, bS, rates, ends = _as_gridded(vertices, grid, rate)
+    worst, coupling = synthesis_residual(parts, bR, bS, rates, gamma, (R,), (S0, S1), alpha, r_points=ends,
+                                         coupling_points=ends)
+    return max(worst, -coupling)
 
 
 def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: float, grid: int = 7,
@@ -265,33 +269,22 @@ def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: flo
     (imposed at both ends, which covers the segment: the constraints are affine in lam). A solution
     is accepted only if every LMI holds at the returned values with margin ``solver.eps / 10``.
     R constant is what keeps the controller free of dF_x/dt (:func:`reconstruct_rate_bounded`).
+    This is the general gridded LPV problem (``synthesis.lpv.lmis.solve_synthesis_lmi``) with the
+    bases {1} for R and {1, lam} for S.
     """
+    from synthesis.lpv.lmis import solve_synthesis_lmi
+
     if rate < 0:
         raise ValueError(f"rate must be >= 0, got {rate}")
     if grid < 2:
         raise ValueError(f"grid must be >= 2 points, got {grid}")
-    v0, v1 = vertices
-    n = v0.n
-    lams = np.linspace(0.0, 1.0, grid)
-    R = cp.Variable((n, n), symmetric=True)
-    S0 = cp.Variable((n, n), symmetric=True)
-    S1 = cp.Variable((n, n), symmetric=True)
-    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
-            for L in _rate_bounded_blocks(v0, v1, R, S0, S1, gamma, rate, lams, cp)]
-    I = np.eye(n)
-    for lam in (0.0, 1.0):  # affine in lam: the end points suffice
-        cons += [cp.bmat([[R, alpha * I], [alpha * I, S0 + lam * S1]]) >> 0, S0 + lam * S1 << beta_max * I]
-    cons.append(R << beta_max * I)
-    t0 = time.perf_counter()
-    status = solver.solve(cp.Problem(cp.Minimize(0), cons))
-    dt = time.perf_counter() - t0
-    if status not in _ACCEPTED or R.value is None:
-        return RateBoundedSolution(status, gamma, None, None, None, dt, float("nan"))
-    Rv, S0v, S1v = ((X.value + X.value.T) / 2 for X in (R, S0, S1))
-    res = rate_bounded_residual(vertices, gamma, rate, lams, Rv, S0v, S1v, alpha)
-    if res < -solver.eps / 10:
-        return RateBoundedSolution(status, gamma, Rv, S0v, S1v, dt, res)
-    return RateBoundedSolution(f"{status}_rejected", gamma, None, None, None, dt, res)
+    parts, bR, bS, rates, ends = _as_gridded(vertices, np.linspace(0.0, 1.0, grid), rate)
+    sol = solve_synthesis_lmi(parts, bR, bS, rates, gamma, alpha=alpha, beta_max=beta_max, solver=solver,
+                              r_points=ends, coupling_points=ends)
+    if not sol.feasible:
+        return RateBoundedSolution(sol.status, gamma, None, None, None, sol.seconds, sol.residual)
+    (R,), (S0, S1) = sol.R, sol.S
+    return RateBoundedSolution(sol.status, gamma, R, S0, S1, sol.seconds, sol.residual)
 
 
 @dataclass(frozen=True)
@@ -560,12 +553,6 @@ def brl_certificate(closed_loops: Sequence[tuple], gamma: float, *, solver: Solv
     return res < 0, status, res, Xv
 
 
-def _brl_rate(A, B, C, D, P, P_dot, gamma, lib):
-    """Eq. 51 with a time-varying Lyapunov matrix: dP/dt + A' P + P A ... (rate-bounded BRL)."""
-    L = _brl(A, B, C, D, P, gamma, lib)
-    return L + _embed(P_dot, L.shape[0])
-
-
 def brl_rate_residual(closed_loops: Sequence[tuple], grid: NDArray, P0: NDArray, P1: NDArray, gamma: float,
                       rate: float) -> float:
     """Largest eigenvalue of the rate-bounded BRL (both signs) at the gridded closed loops, and of -P(lam).
@@ -573,12 +560,19 @@ def brl_rate_residual(closed_loops: Sequence[tuple], grid: NDArray, P0: NDArray,
     ``closed_loops[i]`` is the loop at normalised load ``grid[i]``; P(lam) = P0 + lam P1, dP/dt = +-rate P1.
     Negative: certified on the grid.
     """
+    from synthesis.lpv.lmis import analysis_residual
+
+    bP, loops = _affine_analysis(closed_loops, grid)
     worst = max(-float(np.linalg.eigvalsh(P0 + lam * P1).min()) for lam in (0.0, 1.0))
-    for (A, B, C, D), lam in zip(closed_loops, grid):
-        for sign in (1.0, -1.0):
-            L = _brl_rate(A, B, C, D, P0 + lam * P1, sign * rate * P1, gamma, np)
-            worst = max(worst, float(np.linalg.eigvalsh((L + L.T) / 2).max()))
-    return worst
+    return max(worst, analysis_residual(loops, bP, (rate, -rate), (P0, P1), gamma, positivity_points=()))
+
+
+def _affine_analysis(closed_loops: Sequence[tuple], grid: NDArray):
+    from synthesis.lpv.lmis import Basis
+
+    lams = np.asarray(grid, dtype=float)
+    bP = Basis(np.column_stack([np.ones_like(lams), lams]), np.column_stack([np.zeros_like(lams), np.ones_like(lams)]))
+    return bP, [[tuple(lp)] for lp in closed_loops]
 
 
 def brl_rate_certificate(closed_loops: Sequence[tuple], grid: NDArray, gamma: float, rate: float, *,
@@ -586,21 +580,18 @@ def brl_rate_certificate(closed_loops: Sequence[tuple], grid: NDArray, gamma: fl
                          ) -> tuple[bool, str, float, tuple[NDArray, NDArray] | None]:
     """Analysis LMI: P(lam) = P0 + lam P1 > 0 with the rate-bounded BRL at every gridded closed loop.
 
-    The analysis counterpart of :func:`solve_rs_rate_bounded` (gridded, both signs of the rate).
-    Returns (certified, solver status, residual, (P0, P1)); certified means the LMIs hold at the
-    returned values, recomputed with numpy eigenvalues.
+    The analysis counterpart of :func:`solve_rs_rate_bounded` (gridded, both signs of the rate): the
+    general ``synthesis.lpv.lmis.analysis_lmi`` at level ``gamma`` with the basis {1, lam}, P > 0 at
+    both ends (affine in lam). Returns (certified, solver status, residual, (P0, P1)); certified means
+    the LMIs hold at the returned values, recomputed with numpy eigenvalues.
     """
-    n = closed_loops[0][0].shape[0]
-    P0 = cp.Variable((n, n), symmetric=True)
-    P1 = cp.Variable((n, n), symmetric=True)
-    cons = [P0 >> x_min * np.eye(n), P0 + P1 >> x_min * np.eye(n)]
-    for (A, B, C, D), lam in zip(closed_loops, grid):
-        for sign in (1.0, -1.0):
-            L = _brl_rate(A, B, C, D, P0 + float(lam) * P1, sign * rate * P1, gamma, cp)
-            cons.append(_sym(L) << -solver.eps * np.eye(L.shape[0]))
-    status = solver.solve(cp.Problem(cp.Minimize(0), cons))
-    if status not in _ACCEPTED or P0.value is None:
-        return False, status, float("nan"), None
-    P0v, P1v = ((X.value + X.value.T) / 2 for X in (P0, P1))
-    res = brl_rate_residual(closed_loops, grid, P0v, P1v, gamma, rate)
-    return res < 0, status, res, (P0v, P1v)
+    from synthesis.lpv.lmis import analysis_lmi
+
+    lams = np.asarray(grid, dtype=float)
+    bP, loops = _affine_analysis(closed_loops, lams)
+    ends = [int(np.argmin(lams)), int(np.argmax(lams))]
+    sol = analysis_lmi(loops, bP, (rate, -rate), gamma, x_min=x_min, solver=solver, positivity_points=ends)
+    if sol.P is None:
+        return False, sol.status, sol.residual, None
+    P0, P1 = sol.P
+    return True, sol.status, brl_rate_residual(closed_loops, lams, P0, P1, gamma, rate), (P0, P1)

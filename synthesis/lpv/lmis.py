@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 import scipy.linalg
 
 from synthesis.genplant import Vertex
-from synthesis.lmi import _ACCEPTED, SolverChoice, _brl, _controller_from_hats, _null_bases, _sgc_lmi, _sym
+from synthesis.lmi import _ACCEPTED, SolverChoice, _brl, _controller_from_hats, _embed, _null_bases, _sgc_lmi, _sym
 
 __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
            "analysis_lmi", "analysis_residual", "AnalysisSolution"]
@@ -87,20 +87,6 @@ def _combination(mats: Sequence, w: NDArray):
     return out
 
 
-def _embed(P, size: int, at: int):
-    """A size x size matrix, zero but for P on the diagonal block starting at ``at`` (numpy or cvxpy)."""
-    n = P.shape[0]
-    if isinstance(P, np.ndarray):
-        out = np.zeros((size, size))
-        out[at:at + n, at:at + n] = P
-        return out
-    Z = np.zeros
-    after = size - at - n
-    return cp.bmat([[Z((at, at)), Z((at, n)), Z((at, after))],
-                    [Z((n, at)), P, Z((n, after))],
-                    [Z((after, at)), Z((after, n)), Z((after, after))]])
-
-
 def _is_zero(M) -> bool:
     return isinstance(M, np.ndarray) and not np.any(M)
 
@@ -137,10 +123,18 @@ class _Projected:
 
 
 def _synthesis_blocks(proj: Sequence[_Projected], R_k, S_k, bR: Basis, bS: Basis, rates: Sequence[float], gamma,
-                      lib) -> list:
-    """Every projected LMI matrix: per grid point, one per distinct rate term (a constant matrix needs one)."""
+                      lib, r_points: Sequence[int] | None = None) -> list:
+    """Every projected LMI matrix: per grid point, one per distinct rate term (a constant matrix needs one).
+
+    ``r_points``: the grid points of the R-LMIs when R is constant (all by default); a plant affine in
+    rho needs them at the two ends only (the LMI is then affine in rho), as the beam's problem.
+    """
     out = []
     for i, pj in enumerate(proj):
+        if r_points is not None and i not in r_points and bR.constant:
+            out += [pj.s_block(bS.at(S_k, i), nu * bS.rate_at(S_k, i) if nu else np.zeros(pj.v.A.shape), gamma, lib)
+                    for nu in ((0.0,) if bS.constant else rates)]
+            continue
         R, S = bR.at(R_k, i), bS.at(S_k, i)
         dR, dS = bR.rate_at(R_k, i), bS.rate_at(S_k, i)
         r_rates = (0.0,) if _is_zero(dR) else rates
@@ -150,9 +144,12 @@ def _synthesis_blocks(proj: Sequence[_Projected], R_k, S_k, bR: Basis, bS: Basis
     return out
 
 
-def _coupling_points(bR: Basis, bS: Basis) -> range:
-    """Grid points at which [R, alpha I; alpha I, S] >= 0 is imposed: one when both are constant."""
-    return range(1) if bR.constant and bS.constant else range(len(bR.values))
+def _coupling_points(bR: Basis, bS: Basis, points: Sequence[int] | None = None) -> Sequence[int]:
+    """Grid points at which [R, alpha I; alpha I, S] >= 0 is imposed: one when both are constant, else
+    ``points`` (e.g. the two ends when the bases are affine in rho) or every grid point."""
+    if bR.constant and bS.constant:
+        return range(1)
+    return range(len(bR.values)) if points is None else points
 
 
 @dataclass(frozen=True)
@@ -181,21 +178,23 @@ class GridLMISolution:
 
 
 def synthesis_residual(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates, gamma: float, R_k, S_k,
-                       alpha: float = 1.0, proj=None) -> tuple[float, float]:
+                       alpha: float = 1.0, proj=None, r_points=None, coupling_points=None) -> tuple[float, float]:
     """(largest eigenvalue of the projected LMIs, smallest eigenvalue of the coupling) at given values."""
     proj = proj or [_Projected(v) for v in parts]
     worst = max(float(np.linalg.eigvalsh((L + L.T) / 2).max())
-                for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, gamma, np))
+                for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, gamma, np, r_points))
     n = parts[0].n
     I = np.eye(n)
     coupling = min(float(np.linalg.eigvalsh(np.block([[bR.at(R_k, i), alpha * I], [alpha * I, bS.at(S_k, i)]])).min())
-                   for i in _coupling_points(bR, bS))
+                   for i in _coupling_points(bR, bS, coupling_points))
     return worst, coupling
 
 
 def solve_synthesis_lmi(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[float],
                         gamma: float | None, *, alpha: float = 1.0, beta_max: float = 1e6,
-                        maximize_coupling: bool = False, solver: SolverChoice = SolverChoice()) -> GridLMISolution:
+                        maximize_coupling: bool = False, solver: SolverChoice = SolverChoice(),
+                        r_points: Sequence[int] | None = None,
+                        coupling_points: Sequence[int] | None = None) -> GridLMISolution:
     """The synthesis LMIs of the module docstring at level ``gamma`` (feasibility), or with ``gamma=None``
     the smallest level (g a variable, minimised in the same solve).
 
@@ -205,6 +204,7 @@ def solve_synthesis_lmi(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Se
     Clarabel numerical error on the Wu et al. example at every back-off, measured.) A solution is accepted only if every LMI holds at
     the returned values with margin ``solver.eps / 10``; with g minimised, the accepted level is
     the returned one (a solver's inaccurate optimum that fails the check is rejected).
+    ``r_points``, ``coupling_points``: see :func:`_synthesis_blocks` and :func:`_coupling_points`.
     """
     t_build = time.perf_counter()
     n = parts[0].n
@@ -212,13 +212,17 @@ def solve_synthesis_lmi(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Se
     R_k = [cp.Variable((n, n), symmetric=True) for _ in range(bR.k)]
     S_k = [cp.Variable((n, n), symmetric=True) for _ in range(bS.k)]
     g = cp.Variable(nonneg=True) if gamma is None else float(gamma)
-    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0]) for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, g, cp)]
+    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
+            for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, g, cp, r_points)]
     I = np.eye(n)
     t = cp.Variable() if maximize_coupling else None
-    for i in _coupling_points(bR, bS):
+    cpts = list(_coupling_points(bR, bS, coupling_points))
+    for i in cpts:
         R, S = bR.at(R_k, i), bS.at(S_k, i)
         cons.append(cp.bmat([[R, alpha * I], [alpha * I, S]]) >> (t * np.eye(2 * n) if t is not None else 0))
-        cons += [R << beta_max * I, S << beta_max * I]
+        if not (bS.constant and i != cpts[0]):
+            cons.append(S << beta_max * I)
+    cons += [bR.at(R_k, i) << beta_max * I for i in (cpts[:1] if bR.constant else cpts)]
     if t is not None:
         objective = cp.Maximize(t)
     elif gamma is None:
@@ -235,7 +239,7 @@ def solve_synthesis_lmi(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Se
         return GridLMISolution(status, g_val, None, None, dt, float("nan"), build_seconds=build)
     Rv = tuple((X.value + X.value.T) / 2 for X in R_k)
     Sv = tuple((X.value + X.value.T) / 2 for X in S_k)
-    res, coup = synthesis_residual(parts, bR, bS, rates, g_val, Rv, Sv, alpha, proj)
+    res, coup = synthesis_residual(parts, bR, bS, rates, g_val, Rv, Sv, alpha, proj, r_points, coupling_points)
     if res < -solver.eps / 10 and coup >= 0:
         return GridLMISolution(status, g_val, Rv, Sv, dt, res, coup, alpha, build_seconds=build)
     return GridLMISolution(f"{status}_rejected", g_val, None, None, dt, res, coup, alpha, build_seconds=build)
@@ -372,22 +376,24 @@ def _analysis_blocks(loops: Sequence[Sequence[tuple]], bP: Basis, rates, P_k, ga
     return out
 
 
-def analysis_residual(loops, bP: Basis, rates, P_k, gamma: float, x_min: float = 0.0) -> float:
+def analysis_residual(loops, bP: Basis, rates, P_k, gamma: float, x_min: float = 0.0,
+                      positivity_points: Sequence[int] | None = None) -> float:
     """Largest eigenvalue of all BRLs and of x_min I - P(rho_i) at given values (negative: certified)."""
     worst = max(float(np.linalg.eigvalsh(_sym_np(L)).max()) for L in _analysis_blocks(loops, bP, rates, P_k, gamma, np))
-    for i in range(len(loops)):
+    for i in (range(len(loops)) if positivity_points is None else positivity_points):
         worst = max(worst, x_min - float(np.linalg.eigvalsh(bP.at(P_k, i)).min()))
     return worst
 
 
 def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[float], gamma: float | None = None, *,
-                 x_min: float = 1e-6, x_max: float | None = None,
-                 solver: SolverChoice = SolverChoice()) -> AnalysisSolution:
+                 x_min: float = 1e-6, x_max: float | None = None, solver: SolverChoice = SolverChoice(),
+                 positivity_points: Sequence[int] | None = None) -> AnalysisSolution:
     """The rate-bounded BRL on the grid: minimise g (``gamma=None``) or check a given level.
 
     ``loops[i]``: a list of closed loops (A, B, C, D) at grid point i: one (a rate-independent
     controller), or one per rate of ``rates`` (a controller that depends on d rho/dt).
-    P(rho_i) >= x_min I.
+    P(rho_i) >= x_min I at every grid point, or at ``positivity_points`` (the two ends suffice for an
+    affine basis). With ``gamma`` given, a feasibility problem at that level.
     """
     t_build = time.perf_counter()
     n = loops[0][0][0].shape[0]
@@ -396,7 +402,7 @@ def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[fl
     use_rates, use_loops = rates, loops
     cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
             for L in _analysis_blocks(use_loops, bP, use_rates, P_k, g, cp)]
-    for i in (range(1) if bP.constant else range(len(loops))):
+    for i in (range(1) if bP.constant else positivity_points if positivity_points is not None else range(len(loops))):
         P = bP.at(P_k, i)
         cons.append(P >> x_min * np.eye(n))
         if x_max is not None:
@@ -410,12 +416,12 @@ def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[fl
     if status not in _ACCEPTED or P_k[0].value is None or not np.isfinite(g_val):
         return AnalysisSolution(status, float("nan"), None, dt, float("nan"), build)
     Pv = tuple(_sym_np(P.value) for P in P_k)
-    res = analysis_residual(use_loops, bP, use_rates, Pv, g_val)
+    res = analysis_residual(use_loops, bP, use_rates, Pv, g_val, positivity_points=positivity_points)
     if res < 0:
         return AnalysisSolution(status, g_val, Pv, dt, res, build)
     # an optimum on the boundary (the solver's accuracy): accept the smallest level slightly above it that checks
-    for factor in (1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2):
-        res_f = analysis_residual(use_loops, bP, use_rates, Pv, g_val * factor)
+    for factor in ((1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2) if gamma is None else ()):
+        res_f = analysis_residual(use_loops, bP, use_rates, Pv, g_val * factor, positivity_points=positivity_points)
         if res_f < 0:
             return AnalysisSolution(status, g_val * factor, Pv, dt, res_f, build)
     return AnalysisSolution(f"{status}_rejected", float("nan"), None, dt, res, build)

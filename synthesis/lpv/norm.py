@@ -65,10 +65,13 @@ def frozen_hinf(loops: list[list[tuple]]) -> float:
 
 
 def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, basis: Basis | None = None,
-            solver: str = "clarabel", eps: float = 1e-7, x_min: float = 1e-6, frozen: bool = True) -> LPVNormResult:
+            solver: str = "clarabel", eps: float = 1e-7, x_min: float = 1e-6,
+            gamma_rtol: float = 0.01) -> LPVNormResult:
     """Induced L2 gain bound of lft(plant, K) on the plant's grid and rate bounds.
 
     ``quadratic``: one P for all rho (arbitrary rate). ``basis``: P's basis (default the plant's).
+    The level is minimised in one solve; when that solve is not accepted, fixed levels are bisected
+    from the largest frozen norm up, to ``gamma_rtol``.
     """
     t_all = time.perf_counter()
     bP = basis or (Basis.constant_on(plant.n_points) if quadratic or plant.quadratic
@@ -79,13 +82,38 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     t0 = time.perf_counter()
     # frozen norms at rate 0 only: a frozen loop at a non-zero rate need not even be stable (its BRL has
     # the dP/dt term; measured on the Wu et al. example: one at rho_dot = +5 has a pole at +0.13)
-    mf = frozen_hinf(closed_loops(plant, K, (0.0,))) if frozen else float("nan")
+    mf = frozen_hinf(closed_loops(plant, K, (0.0,)))
     seconds["frozen"] = time.perf_counter() - t0
     if not np.isfinite(mf):
         seconds["total"] = time.perf_counter() - t_all
         return LPVNormResult(float("nan"), "unstable frozen closed loop", False, float("nan"), mf, bP.constant, seconds)
-    sol = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=SolverChoice(solver, eps, robust_kkt=True))
-    seconds["lmi"] = sol.seconds
-    seconds["build"] = sol.build_seconds
+    choice = SolverChoice(solver, eps, robust_kkt=True)
+    t0 = time.perf_counter()
+    sol = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
+    if not sol.certified:
+        # the minimising solve was not accepted (Clarabel's minimisation of these ends in a numerical error where
+        # fixed levels solve, measured): bisect fixed levels between the frozen norm and a certified level
+        sol = _bisect(lambda g: analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice), mf, gamma_rtol)
+    seconds["lmi"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_all
     return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds)
+
+
+def _bisect(check, lo: float, rtol: float):
+    """The smallest level certified by ``check(gamma)``, to ``rtol``, above the lower bound ``lo`` (> 0)."""
+    hi, best = 1.5 * lo, None
+    for _ in range(24):  # up to 1.5 * 2^23 times the frozen norm
+        best = check(hi)
+        if best.certified:
+            break
+        lo, hi = hi, 2 * hi
+    if best is None or not best.certified:
+        return best
+    while hi / lo > 1 + rtol:
+        mid = (lo * hi) ** 0.5
+        sol = check(mid)
+        if sol.certified:
+            hi, best = mid, sol
+        else:
+            lo = mid
+    return best

@@ -34,7 +34,7 @@ from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthes
 from synthesis.genplant import Vertex
 from synthesis.lpv.system import GriddedLPV, LPVError
 
-__all__ = ["lpvsyn", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
+__all__ = ["lpvsyn", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
 
 #: LPVTools' tutorial uses 1.02; its default is 1.15. The back-off buys the controller's conditioning.
 DEFAULT_BACKOFF = 1.02
@@ -155,6 +155,42 @@ def _unscaled(k: GridController, T_u: list[NDArray], T_y: list[NDArray]) -> Grid
     return dataclasses.replace(k, B=B, C=C, D=D)
 
 
+def _feasible(parts, bR, bS, rates, g, beta_max, choice, log):
+    sol = solve_synthesis_lmi(parts, bR, bS, rates, g, beta_max=beta_max, solver=choice)
+    log.append({"stage": "feasibility", "gamma": g, "status": sol.status, "feasible": sol.feasible,
+                "seconds": sol.seconds})
+    return sol
+
+
+def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds):
+    """(gamma_min, its solution, the LTI bound): a lower bound from the frozen LTI problems, an upper one
+    from one minimising solve, then bisection of the fixed-level problem between them (Clarabel answers
+    those cleanly; its minimising solve ends inaccurate on the Wu et al. example, 20 % above the optimum)."""
+    t0 = time.perf_counter()
+    lo = lti_lower_bound(plant)
+    seconds["lti_bound"] = time.perf_counter() - t0
+    say(f"frozen LTI lower bound {lo:.5g}; minimising gamma", 0.05)
+    first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
+    log.append({"stage": "min_gamma", "gamma": first.gamma, "status": first.status, "feasible": first.feasible,
+                "seconds": first.seconds, "build_seconds": first.build_seconds})
+    if first.feasible and first.status == "optimal":
+        return first.gamma, first, lo
+    g_min, best = _bisect(lambda g: _feasible(parts, bR, bS, rates, g, beta_max, choice, log), lo, first, gamma_rtol,
+                          say)
+    return g_min, best, lo
+
+
+def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "clarabel",
+              eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01) -> tuple[float, float]:
+    """(gamma_min, frozen LTI bound) of :func:`lpvsyn`'s first stage, without the controller."""
+    parts, _, _ = _normalised(plant.partitions())
+    bR, bS = bases_of(plant, quadratic, constant_R)
+    rates = (0.0,) if bS.constant and bR.constant else plant.rates
+    g, _, lo = _min_gamma(parts, bR, bS, rates, plant, SolverChoice(solver, eps, robust_kkt=True), beta_max,
+                          gamma_rtol, lambda m, f: None, [], {})
+    return g, lo
+
+
 def lti_lower_bound(plant: GriddedLPV) -> float:
     """max over the grid of python-control's hinfsyn optimum: no LPV level can be below it (0 if unavailable)."""
     import control
@@ -245,27 +281,12 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
     log: list[dict] = []
 
     def feasible(g: float):
-        sol = solve_synthesis_lmi(parts, bR, bS, rates, g, beta_max=beta_max, solver=choice)
-        log.append({"stage": "feasibility", "gamma": g, "status": sol.status,
-                    "feasible": sol.feasible, "seconds": sol.seconds})
-        return sol
+        return _feasible(parts, bR, bS, rates, g, beta_max, choice, log)
 
-    # 1. the smallest level: a lower bound from the frozen LTI problems, an upper one from one
-    # minimising solve, then bisection of the fixed-level problem between them (Clarabel answers those
-    # cleanly; its minimising solve ends inaccurate on the Wu et al. example, 20 % above the optimum)
+    # 1. the smallest level
     t0 = time.perf_counter()
-    lo = lti_lower_bound(plant)
-    seconds["lti_bound"] = time.perf_counter() - t0
-    say(f"frozen LTI lower bound {lo:.5g}; minimising gamma", 0.05)
-    t1 = time.perf_counter()
-    first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
-    log.append({"stage": "min_gamma", "gamma": first.gamma, "status": first.status, "feasible": first.feasible,
-                "seconds": first.seconds, "build_seconds": first.build_seconds})
-    if first.feasible and first.status == "optimal":
-        g_min, best = first.gamma, first
-    else:
-        g_min, best = _bisect(feasible, lo, first, gamma_rtol, say)
-    seconds["min_gamma"] = time.perf_counter() - t1
+    g_min, best, lo = _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds)
+    seconds["min_gamma"] = time.perf_counter() - t0
     say(f"gamma_min = {g_min:.5g}", 0.5)
 
     # 2-3. back-off and controller

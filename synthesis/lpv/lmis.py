@@ -69,18 +69,22 @@ class Basis:
 
     def at(self, mats: Sequence, i: int):
         """sum_k values[i, k] mats[k] (numpy arrays or cvxpy expressions)."""
-        return _combination(mats, self.values[i])
+        return _combination(mats, self.values[i], skip_zeros=False)
 
     def rate_at(self, mats: Sequence, i: int):
         """d/d rho of :meth:`at`: sum_k derivs[i, k] mats[k] (multiply by d rho/dt for the time derivative)."""
         return _combination(mats, self.derivs[i])
 
 
-def _combination(mats: Sequence, w: NDArray):
-    terms = [float(c) * M for c, M in zip(w, mats) if c != 0.0]
-    if not terms:
-        M = mats[0]
-        return np.zeros(M.shape)
+def _combination(mats: Sequence, w: NDArray, skip_zeros: bool = True):
+    """sum_k w[k] mats[k]; with ``skip_zeros=False`` every term after the first is kept, so that S0 + 0 S1 is
+    the expression the beam's problems were built with before this module (the same cvxpy problem)."""
+    if skip_zeros:
+        terms = [float(c) * M for c, M in zip(w, mats) if c != 0.0]
+        if not terms:
+            return np.zeros(mats[0].shape)
+    else:
+        terms = [mats[0] if w[0] == 1.0 else float(w[0]) * mats[0]] + [float(c) * M for c, M in zip(w[1:], mats[1:])]
     out = terms[0]
     for t in terms[1:]:
         out = out + t
@@ -130,11 +134,15 @@ def _synthesis_blocks(proj: Sequence[_Projected], R_k, S_k, bR: Basis, bS: Basis
     rho needs them at the two ends only (the LMI is then affine in rho), as the beam's problem.
     """
     out = []
+    if r_points is not None and bR.constant:  # R-LMIs at the given points, then the S-LMIs everywhere
+        R = bR.at(R_k, 0)
+        out += [proj[i].r_block(R, np.zeros(R.shape), gamma, lib) for i in r_points]
+        for i, pj in enumerate(proj):
+            dS = bS.rate_at(S_k, i)
+            out += [pj.s_block(bS.at(S_k, i), nu * dS if nu else np.zeros(pj.v.A.shape), gamma, lib)
+                    for nu in ((0.0,) if _is_zero(dS) else rates)]
+        return out
     for i, pj in enumerate(proj):
-        if r_points is not None and i not in r_points and bR.constant:
-            out += [pj.s_block(bS.at(S_k, i), nu * bS.rate_at(S_k, i) if nu else np.zeros(pj.v.A.shape), gamma, lib)
-                    for nu in ((0.0,) if bS.constant else rates)]
-            continue
         R, S = bR.at(R_k, i), bS.at(S_k, i)
         dR, dS = bR.rate_at(R_k, i), bS.rate_at(S_k, i)
         r_rates = (0.0,) if _is_zero(dR) else rates
@@ -400,13 +408,13 @@ def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[fl
     P_k = [cp.Variable((n, n), symmetric=True) for _ in range(bP.k)]
     g = cp.Variable(nonneg=True) if gamma is None else float(gamma)
     use_rates, use_loops = rates, loops
-    cons = [_sym(L) << -solver.eps * np.eye(L.shape[0])
-            for L in _analysis_blocks(use_loops, bP, use_rates, P_k, g, cp)]
+    cons = []
     for i in (range(1) if bP.constant else positivity_points if positivity_points is not None else range(len(loops))):
-        P = bP.at(P_k, i)
+        P = _combination(P_k, bP.values[i])  # P0 (not P0 + 0 P1) at lam = 0: the beam's problem as it was built
         cons.append(P >> x_min * np.eye(n))
         if x_max is not None:
             cons.append(P << x_max * np.eye(n))
+    cons += [_sym(L) << -solver.eps * np.eye(L.shape[0]) for L in _analysis_blocks(use_loops, bP, use_rates, P_k, g, cp)]
     problem = cp.Problem(cp.Minimize(g) if gamma is None else cp.Minimize(0), cons)
     build = time.perf_counter() - t_build
     t0 = time.perf_counter()

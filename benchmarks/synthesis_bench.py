@@ -1,4 +1,16 @@
-"""Synthesis benchmark: wall time and gamma of the polytopic H-inf synthesis, side by side.
+"""Synthesis benchmark: wall time and gamma of the H-inf syntheses, side by side, against issue 16's targets.
+
+Default (no ``--cases``): the three timed targets, each beside the paper's arbitrary-rate route run
+in the same process:
+
+- the default bounded-rate synthesis of the beam (shipped defaults, one channel, Clarabel): target
+  < 60 s (goal 20 s);
+- a full ``beamctl verify`` of its artifact (60 loads, the fresh analysis LMI): target < 60 s;
+- the textbook example, Wu et al. 1996 / LPVTools' Grid_Synthesis through ``synthesis.lpv.lpvsyn``:
+  target < 10 s;
+
+and the paper's route (its projection, arbitrary rate) synthesised and verified as the reference.
+``--skip-beam`` times the textbook example only.
 
 Formulations: one channel (the shipped route: y synthesised, z identical) and the full
 2x2 problem; solvers Clarabel and SCS; all in one process on the same parameters. Each
@@ -74,11 +86,66 @@ def run_case(n_channels: int, solver: str, quick: bool, load_rate_N_per_s: float
     return out
 
 
+#: issue 16's targets on this machine, seconds
+TARGETS_S = {"bounded_rate_synthesis": 60.0, "verify": 60.0, "textbook_lpvsyn": 10.0}
+GOAL_BOUNDED_RATE_SYNTHESIS_S = 20.0
+
+
+def textbook_case() -> dict[str, Any]:
+    """Wu et al. 1996 through lpvsyn: seconds, gamma_min, gamma (LPVTools publishes 0.925 at back-off 1.02)."""
+    from synthesis.lpv import lpvsyn, wu1996
+
+    t0 = time.perf_counter()
+    try:
+        res = lpvsyn(wu1996.plant())
+    except Exception as exc:
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"[:500], "seconds": time.perf_counter() - t0}
+    return {"ok": True, "seconds": time.perf_counter() - t0, "gamma_min": res.gamma_min, "gamma": res.gamma,
+            "backoff": res.backoff_used, "gamma_lti": res.gamma_lti, "published_normlpv": wu1996.PUBLISHED_NORMLPV,
+            "solves": len(res.log), "seconds_by_stage": res.seconds}
+
+
+def targets(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(stderr=True)
+    out: dict[str, Any] = {"targets_s": TARGETS_S, "goal_bounded_rate_synthesis_s": GOAL_BOUNDED_RATE_SYNTHESIS_S}
+    if not args.skip_beam:
+        con.print("[bold]beam: default bounded-rate synthesis and verify[/] ...")
+        out["bounded_rate"] = run_case(1, "clarabel", False, DEFAULT_LOAD_RATE_N_PER_S, DesignParams())
+        con.print(out["bounded_rate"])
+        con.print("[bold]beam: the paper's arbitrary-rate route (reference)[/] ...")
+        out["paper_route"] = run_case(1, "clarabel", False, None, DesignParams(model=ModelParams(design_model_fit=0)))
+        con.print(out["paper_route"])
+    con.print("[bold]textbook: Wu et al. 1996 through lpvsyn[/] ...")
+    out["textbook"] = textbook_case()
+    con.print(out["textbook"])
+    rows = []
+    if not args.skip_beam:
+        br, pr = out["bounded_rate"], out["paper_route"]
+        rows += [("bounded-rate synthesis", br.get("synth_s"), pr.get("synth_s"), TARGETS_S["bounded_rate_synthesis"]),
+                 ("verify (full)", br.get("verify_s"), pr.get("verify_s"), TARGETS_S["verify"])]
+    rows.append(("textbook lpvsyn (Wu 1996)", out["textbook"].get("seconds"), None, TARGETS_S["textbook_lpvsyn"]))
+    out["met"] = {name: (v is not None and v < target) for name, v, _, target in rows}
+    Path(args.json).write_text(json.dumps(out, indent=2, default=float))
+    t = Table(title="synthesis benchmark: issue 16 targets (one process, side by side)")
+    for col in ("what", "seconds", "paper's route s", "target s", "met"):
+        t.add_column(col)
+    for name, v, ref, target in rows:
+        t.add_row(name, "-" if v is None else f"{v:.1f}", "-" if ref is None else f"{ref:.1f}", f"{target:g}",
+                  str(v is not None and v < target))
+    Console().print(t)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.synthesis_bench", description=__doc__.splitlines()[0])
+    p.add_argument("--skip-beam", action="store_true", help="targets mode: the textbook example only")
     p.add_argument("--quick", action="store_true", help="5 %% bisection tolerance, 20 verification loads")
     p.add_argument("--json", metavar="PATH", default="bench_synthesis.json", help="output JSON")
-    p.add_argument("--cases", default=DEFAULT_CASES, help=f"comma list of channels:solver (default {DEFAULT_CASES})")
+    p.add_argument("--cases", default=None, help=f"comma list of channels:solver, e.g. {DEFAULT_CASES} (the "
+                                                 f"formulation comparison; without it, issue 16's targets)")
     p.add_argument("--load-rate", type=parse_load_rate, default=None, metavar="N_PER_S|arbitrary",
                    help=f"bound on |dF_x/dt| of the synthesis (default 'arbitrary': the paper's formulation; "
                         f"{DEFAULT_LOAD_RATE_N_PER_S:g} is the shipped default controller's route, ~12x slower)")
@@ -86,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="parameter file (default: the paper's projection for --load-rate arbitrary, else the shipped "
                         "defaults)")
     args = p.parse_args(argv)
+    if args.cases is None and args.load_rate is None and args.params is None and not args.quick:
+        return targets(args)
+    args.cases = args.cases or DEFAULT_CASES
     cases = []
     for item in args.cases.split(","):
         try:

@@ -86,6 +86,9 @@ class SolverChoice:
     #: error at its first iteration on two grid points of the Wu et al. example (at every gamma), and
     #: solved it with either change (measured). False keeps the beam's problems as they were solved.
     robust_kkt: bool = False
+    #: with the default KKT settings, retry a solve that ended in "error" once with the robust ones (the
+    #: robust settings cost accuracy on analysis LMIs: residuals of +1e-6 where the defaults certify, measured)
+    retry_robust: bool = False
 
     def __post_init__(self) -> None:
         if self.name not in SOLVERS:
@@ -95,12 +98,18 @@ class SolverChoice:
 
     def solve(self, problem: cp.Problem) -> str:
         """Solve; a solver crash is reported as status ``"error"`` instead of an exception."""
+        status = self._solve(problem, self.robust_kkt)
+        if status == "error" and self.retry_robust and not self.robust_kkt and self.name == "clarabel":
+            status = self._solve(problem, True)
+        return status
+
+    def _solve(self, problem: cp.Problem, robust_kkt: bool) -> str:
         try:
             with warnings.catch_warnings():
                 # "solution may be inaccurate": every accepted solution is re-checked by the caller
                 warnings.simplefilter("ignore", UserWarning)
                 opts = dict(_SOLVER_OPTIONS[self.name])
-                if self.name == "clarabel" and self.robust_kkt:
+                if self.name == "clarabel" and robust_kkt:
                     opts.update(chordal_decomposition_enable=False, static_regularization_constant=1e-6)
                 problem.solve(solver=SOLVERS[self.name], **opts)
         except cp.SolverError:

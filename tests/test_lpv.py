@@ -76,9 +76,10 @@ def test_lpvnorm_bounds_the_closed_loop_from_above():
     assert ana.certified and np.isfinite(ana.gamma)
     # the analysis bound is an upper bound of the frozen norms
     assert ana.max_frozen_hinf <= ana.gamma * (1 + 1e-6)
-    # Open (issue 16): the design's closed-loop P is constant here, so lpvnorm should find at most the design
-    # gamma; it finds more (measured 3.43 against 2.50). Printed, not asserted, until that is understood.
+    # the quadratic design's closed-loop P is constant, so it is in lpvnorm's basis: at most the design level
+    # (unbalanced coordinates gave 3.43 against 2.50, measured; lpvnorm balances them)
     print(f"quadratic design gamma {res.gamma:.4f}; lpvnorm {ana.gamma:.4f}; frozen {ana.max_frozen_hinf:.4f}")
+    assert ana.gamma <= res.gamma * (1 + 1e-3)
 
 
 def test_plant_constructors_agree_and_bad_input_is_named():
@@ -155,7 +156,7 @@ def test_cli_lpvsyn_and_lpvnorm_on_a_plant_file(tmp_path):
                           "--json"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     norm = json.loads(out.stdout)
-    assert norm["certified"] and norm["max_frozen_hinf"] <= norm["gamma"]
+    assert norm["certified"] and norm["max_frozen_hinf"] <= norm["gamma"] <= syn["gamma"] * (1 + 1e-3)
     bad = subprocess.run([sys.executable, "-m", "hil.cli", "lpvsyn", str(tmp_path / "missing.npz")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "no such file" in bad.stderr

@@ -298,7 +298,8 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
     """The controller at every grid point for fixed R(rho), S(rho) and a constant M (see the module docstring).
 
     One small SDP per grid point: SGC variables that meet the BRL at both rates, the smallest
-    ||A_K||_F among them (bounds the controller's pole magnitudes for a later discretisation).
+    ||[A_K, B_K; C_K, D_K]||_F among them (unique, so continuous from grid point to grid point; it
+    bounds the controller's pole magnitudes for a later discretisation too).
     Raises RuntimeError when a solve fails or a BRL does not hold a posteriori.
     """
     n = parts[0].n
@@ -316,9 +317,14 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         for nu in use_rates:
             L = _sym(_sgc_with_rates(v, X, Y, gamma, hats, dX, dY, nu, cp))
             cons.append(L << -solver.eps * np.eye(L.shape[0]))
-        A_K, *_ = _controller_from_hats(v, X, Y, M, N, *hats)
+        # the smallest controller [A_K B_K; C_K D_K] (Frobenius): strictly convex in the SGC variables, so the
+        # solution is unique and moves continuously with the data from one grid point to the next (M constant,
+        # N(rho) smooth), which is what makes interpolating the matrices between grid points meaningful;
+        # minimising ||A_K|| alone left B_K, C_K free to jump (an unstable interpolated loop on the Wu et al.
+        # example, measured)
+        K_all = cp.bmat(list(map(list, _pairs(_controller_from_hats(v, X, Y, M, N, *hats)))))
         t0 = time.perf_counter()
-        status = solver.solve(cp.Problem(cp.Minimize(cp.norm(A_K, "fro")), cons))
+        status = solver.solve(cp.Problem(cp.Minimize(cp.norm(K_all, "fro")), cons))
         t_all += time.perf_counter() - t0
         if status not in _ACCEPTED or hats[0].value is None:
             raise RuntimeError(f"controller reconstruction failed at grid point {i}: solver status {status!r}")
@@ -336,6 +342,11 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         P_l.append(_closed_loop_lyapunov(X, Y, M, N))
     return GridController(A=np.stack(A_l), B=np.stack(B_l), C=np.stack(C_l), D=np.stack(D_l), A_rate=np.stack(A_r),
                           residuals=tuple(res_l), statuses=tuple(st_l), seconds=t_all, P_cl=tuple(P_l))
+
+
+def _pairs(k: tuple) -> tuple:
+    A, B, C, D = k
+    return ((A, B), (C, D))
 
 
 def _sym_np(L: NDArray) -> NDArray:

@@ -17,7 +17,7 @@ import numpy as np
 from synthesis.lmi import SolverChoice, closed_loop
 from synthesis.lpv.lmis import Basis, analysis_lmi
 from synthesis.lpv.syn import LPVController
-from synthesis.lpv.system import GriddedLPV, LPVError
+from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
 
 __all__ = ["lpvnorm", "LPVNormResult", "closed_loops", "frozen_hinf"]
 
@@ -87,26 +87,34 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     if not np.isfinite(mf):
         seconds["total"] = time.perf_counter() - t_all
         return LPVNormResult(float("nan"), "unstable frozen closed loop", False, float("nan"), mf, bP.constant, seconds)
-    choice = SolverChoice(solver, eps, robust_kkt=True)
+    choice = SolverChoice(solver, eps, retry_robust=True)
     t0 = time.perf_counter()
-    sol = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
-    if not sol.certified:
-        # the minimising solve was not accepted (Clarabel's minimisation of these ends in a numerical error where
-        # fixed levels solve, measured): bisect fixed levels between the frozen norm and a certified level
-        sol = _bisect(lambda g: analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice), mf, gamma_rtol)
+    # balanced state coordinates (the bound is coordinate free): unbalanced, a quadratic Wu et al. loop that its
+    # design certifies at 2.50 came out at 3.43
+    d = diagonal_scaling([lp for per in loops for lp in per])
+    loops = [[(A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D) for A, B, C, D in per] for per in loops]
+    first = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
+    # the minimising solve ends inaccurate above the optimum (2.76 against 2.51 certified by a fixed level,
+    # measured): bisect fixed levels between the largest frozen norm and it (or a level found by doubling)
+    sol = _bisect(lambda g: analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice), mf, gamma_rtol,
+                  first if first.certified else None)
     seconds["lmi"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_all
     return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds)
 
 
-def _bisect(check, lo: float, rtol: float):
-    """The smallest level certified by ``check(gamma)``, to ``rtol``, above the lower bound ``lo`` (> 0)."""
-    hi, best = 1.5 * lo, None
-    for _ in range(24):  # up to 1.5 * 2^23 times the frozen norm
-        best = check(hi)
-        if best.certified:
-            break
-        lo, hi = hi, 2 * hi
+def _bisect(check, lo: float, rtol: float, start=None):
+    """The smallest level certified by ``check(gamma)``, to ``rtol``, above the lower bound ``lo`` (> 0);
+    ``start``: an already certified solution (its level is the first upper bound)."""
+    if start is not None:
+        hi, best = start.gamma, start
+    else:
+        hi, best = 1.5 * lo, None
+        for _ in range(24):  # up to 1.5 * 2^23 times the frozen norm
+            best = check(hi)
+            if best.certified:
+                break
+            lo, hi = hi, 2 * hi
     if best is None or not best.certified:
         return best
     while hi / lo > 1 + rtol:

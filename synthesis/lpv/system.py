@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from synthesis.genplant import Vertex
 
-__all__ = ["GriddedLPV", "LPVError", "constant_basis", "affine_basis", "trig_basis"]
+__all__ = ["GriddedLPV", "LPVError", "constant_basis", "affine_basis", "trig_basis", "diagonal_scaling"]
 
 
 class LPVError(ValueError):
@@ -49,6 +49,28 @@ def trig_basis(rho: NDArray) -> tuple[NDArray, NDArray]:
     rho = np.asarray(rho, dtype=float)
     return (np.column_stack([np.ones_like(rho), np.cos(rho), np.sin(rho)]),
             np.column_stack([np.zeros_like(rho), -np.sin(rho), np.cos(rho)]))
+
+
+def diagonal_scaling(systems: Sequence[tuple]) -> NDArray[np.float64]:
+    """State scaling d (x = diag(d) x~) that balances |A|, |B|, |C| summed over ``systems`` (A, B, C, ...).
+
+    LAPACK's balancing (``scipy.linalg.matrix_balance``, powers of 2, so exact) of the padded
+    [[A, B], [C, 0]]: rows and columns of similar size, which the conic solver needs (the Wu et al.
+    closed loop has states 2^-3 to 2^13 apart; balanced, Clarabel certifies levels it failed on).
+    """
+    import scipy.linalg
+
+    A0, B0, C0 = systems[0][:3]
+    n, m, p = A0.shape[0], B0.shape[1], C0.shape[0]
+    k = n + max(m, p)
+    M = np.zeros((k, k))
+    for sys in systems:
+        A, B, C = sys[:3]
+        M[:n, :n] += np.abs(A)
+        M[:n, n:n + m] += np.abs(B)
+        M[n:n + p, :n] += np.abs(C)
+    _, (scale, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    return scale[:n] / scale[n:].max() if k > n and scale[n:].max() > 0 else scale[:n]
 
 
 def _array(name: str, value: Any, ndim: int) -> NDArray[np.float64]:

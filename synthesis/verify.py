@@ -466,8 +466,17 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
             if not analysis_lmi:
                 cert["analysis_lmi_status"] = "skipped"
             elif (pre := _preconditioned(loops, centre)) is not None:
-                ok, status, res, _ = fresh(pre, solver=SolverChoice(solver))
-                cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok)
+                # the rate-bounded LMI (1190 variables, 14 PSD blocks of 39 x 39 for the default controller) took
+                # Clarabel 102-114 s in 11 iterations (its KKT system holds every block dense) and SCS 14 s to a
+                # solution that checks (residual -1.4e-6, measured): SCS first, Clarabel when SCS's does not check.
+                # Either way the certificate is the numpy eigenvalue check of the returned P.
+                order = ["scs", solver] if rate_bounded and solver == "clarabel" else [solver]
+                for name in order:
+                    ok, status, res, _ = fresh(pre, solver=SolverChoice(name))
+                    if ok:
+                        break
+                cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok,
+                            analysis_lmi_solver=name)
             certified = bool(res_rec < 0 or ok)
         cert["model"] = (f"design model: {W.shape[0]} of {W.shape[1]} states "
                          f"({'one channel' if one else 'both channels, 2x2'})")

@@ -69,19 +69,6 @@ def test_sanity_relations_of_gamma():
     assert lti <= slow * tol and slow <= fast * tol and fast <= quad * tol
 
 
-def test_lpvnorm_bounds_the_closed_loop_from_above():
-    plant = wu1996.plant(SMALL_GRID, 5.0)
-    res = lpvsyn(plant, quadratic=True)
-    ana = lpvnorm(plant, res.controller, quadratic=True)
-    assert ana.certified and np.isfinite(ana.gamma)
-    # the analysis bound is an upper bound of the frozen norms
-    assert ana.max_frozen_hinf <= ana.gamma * (1 + 1e-6)
-    # the quadratic design's closed-loop P is constant, so it is in lpvnorm's basis: at most the design level
-    # (unbalanced coordinates gave 3.43 against 2.50, measured; lpvnorm balances them)
-    print(f"quadratic design gamma {res.gamma:.4f}; lpvnorm {ana.gamma:.4f}; frozen {ana.max_frozen_hinf:.4f}")
-    assert ana.gamma <= res.gamma * (1 + 1e-3)
-
-
 def test_plant_constructors_agree_and_bad_input_is_named():
     by_function = wu1996.plant()
     systems = [control.ss(*wu1996.plant_matrices(r)) for r in wu1996.GRID]
@@ -156,6 +143,8 @@ def test_cli_lpvsyn_and_lpvnorm_on_a_plant_file(tmp_path):
                           "--json"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     norm = json.loads(out.stdout)
+    # lpvnorm is an upper bound of the frozen norms; the quadratic design's closed-loop P is constant, so it is
+    # in lpvnorm's basis: at most the design level (unbalanced coordinates gave 3.43 against 2.50, measured)
     assert norm["certified"] and norm["max_frozen_hinf"] <= norm["gamma"] <= syn["gamma"] * (1 + 1e-3)
     bad = subprocess.run([sys.executable, "-m", "hil.cli", "lpvsyn", str(tmp_path / "missing.npz")],
                          capture_output=True, text=True, timeout=120)

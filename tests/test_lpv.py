@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from synthesis.lmi import closed_loop
-from synthesis.lpv import GriddedLPV, LPVError, lpvnorm, lpvsyn, wu1996
+from synthesis.lpv import GriddedLPV, LPVError, lpvsyn, wu1996
 from synthesis.lpv.files import load_controller, load_plant, save_controller, save_plant
 from synthesis.lpv.syn import min_gamma
 

@@ -18,7 +18,7 @@ import pytest
 from synthesis.lmi import closed_loop
 from synthesis.lpv import GriddedLPV, LPVError, lpvsyn, wu1996
 from synthesis.lpv.files import load_controller, load_plant, save_controller, save_plant
-from synthesis.lpv.syn import min_gamma
+from synthesis.lpv.syn import controller_on, min_gamma
 
 #: a small version of the example for the sanity relations: 3 grid points on [-0.5, 0.5] rad
 SMALL_GRID = np.linspace(-0.5, 0.5, 3)
@@ -42,12 +42,7 @@ def test_wu_example_reproduces_lpvtools(wu_result):
 
 
 def test_wu_controller_within_gamma_at_the_grid_points(wu_result):
-    """Frozen closed loops at the grid points stay within the design gamma.
-
-    Not between them: the controller is reconstructed per grid point, in coordinates of its own, and
-    interpolating its matrices is not a controller the LMIs speak about. Measured on a 4x denser grid
-    (25 points): unstable at rho = -2.88 (docs/lpv.md, "Between grid points").
-    """
+    """Frozen closed loops at the grid points stay within the design gamma."""
     K = wu_result.controller
     plant = wu1996.plant()
     worst = 0.0
@@ -57,6 +52,29 @@ def test_wu_controller_within_gamma_at_the_grid_points(wu_result):
         worst = max(worst, float(control.norm(control.ss(A, B, C, D), p="inf", tol=1e-6)))
     print(f"largest frozen H-inf norm at the {plant.n_points} grid points: {worst:.4f} (gamma {wu_result.gamma:.4f})")
     assert worst <= wu_result.gamma * (1 + 1e-3)
+
+
+def test_wu_controller_on_a_4x_denser_grid(wu_result):
+    """controller_on: the design's R(rho), S(rho) on 25 points; each frozen loop within its certified level.
+
+    Between the design's grid points the gridded LMIs need not hold at gamma itself: the level per point
+    is the first of 1, 1.05, 1.1, 1.25, ... x gamma that admits a controller (measured: up to 1.25 x).
+    Interpolating the 7 grid controllers' matrices instead left 15 of the 18 points in between unstable.
+    """
+    dense = np.linspace(-np.pi, np.pi, 4 * (len(wu1996.GRID) - 1) + 1)
+    plant = wu1996.plant(dense)
+    K, levels = controller_on(wu_result, plant)
+    worst = 0.0
+    for i, rho in enumerate(dense):
+        A, B, C, D = closed_loop(plant.partition(i), *K.at(float(rho)))
+        assert np.linalg.eigvals(A).real.max() < 0, f"unstable frozen closed loop at rho = {rho}"
+        norm = float(control.norm(control.ss(A, B, C, D), p="inf", tol=1e-6))
+        assert norm <= levels[i] * (1 + 1e-3), f"rho = {rho}: frozen norm {norm} above the certified {levels[i]}"
+        worst = max(worst, norm)
+    np.testing.assert_allclose(levels[::4], wu_result.gamma)  # the design's own grid points at gamma
+    print(f"25 points: largest frozen norm {worst:.4f}, levels {levels.min():.4f}..{levels.max():.4f} "
+          f"(gamma {wu_result.gamma:.4f})")
+    assert levels.max() <= 1.5 * wu_result.gamma
 
 
 def test_sanity_relations_of_gamma():

@@ -34,7 +34,7 @@ from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthes
 from synthesis.genplant import Vertex
 from synthesis.lpv.system import GriddedLPV, LPVError
 
-__all__ = ["lpvsyn", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
+__all__ = ["lpvsyn", "controller_on", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
 
 #: LPVTools' tutorial uses 1.02; its default is 1.15. The back-off buys the controller's conditioning.
 DEFAULT_BACKOFF = 1.02
@@ -227,6 +227,51 @@ def _bisect(feasible: Callable, lo: float, first, rtol: float, say) -> tuple[flo
             lo = mid
         say(f"bisection: gamma in [{lo:.5g}, {hi:.5g}]", 0.1 + 0.4 * min(1.0, math.log(2) / max(1e-9, math.log(hi / lo))))
     return hi, best
+
+
+def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[float, ...] = (1.0, 1.05, 1.1, 1.25, 1.5, 2.0)
+                  ) -> tuple[LPVController, NDArray[np.float64]]:
+    """The controller of ``result`` reconstructed at the grid points of ``plant`` (e.g. a denser grid).
+
+    ``plant`` is the same LPV plant on another grid, with its basis values there (build it with the
+    same function and basis). R(rho), S(rho) are the synthesis' own, evaluated on the new grid's basis
+    values, and each point gets the controller of :func:`synthesis.lpv.lmis.reconstruct` at the design
+    level, or at the first of ``levels`` x gamma where the gridded LMIs still admit one (between the
+    design's grid points they need not hold at gamma itself). This is how to use a gridded design
+    between its grid points: interpolating the matrices of independently reconstructed controllers is
+    not a controller the LMIs speak about (docs/lpv.md).
+
+    Returns ``(controller, level per point)``; the level is the closed loop's certified frozen bound
+    there. Raises SynthesisError naming the first point where no level works (refine the design grid).
+    """
+    ly = result.lyapunov
+    if not ly["basis_S"].constant and plant.n_basis != ly["basis_S"].k:
+        raise LPVError(f"plant has {plant.n_basis} basis functions, the design {ly['basis_S'].k}")
+    parts, T_u, T_y = _normalised(plant.partitions())
+    T = ly["T"]
+    bR, bS = bases_of(plant, result.quadratic, result.constant_R)
+    rates = ly["rates"]
+    choice = SolverChoice("clarabel", 1e-6, robust_kkt=True)
+    ks, used = [], []
+    for i, v in enumerate(parts):
+        one_R = Basis(bR.values[i:i + 1], bR.derivs[i:i + 1])
+        one_S = Basis(bS.values[i:i + 1], bS.derivs[i:i + 1])
+        for f in levels:
+            try:
+                ks.append(reconstruct([v.transformed(T)], one_R, one_S, rates, f * result.gamma, ly["R"], ly["S"],
+                                      ly["M"], solver=choice))
+                used.append(f * result.gamma)
+                break
+            except RuntimeError:
+                continue
+        else:
+            raise SynthesisError(f"controller_on: no controller up to {levels[-1]} x gamma at {plant.name} = "
+                                 f"{plant.rho[i]:g}: the design does not hold there; refine the design grid")
+    k = GridController(A=np.concatenate([c.A for c in ks]), B=np.concatenate([c.B for c in ks]),
+                       C=np.concatenate([c.C for c in ks]), D=np.concatenate([c.D for c in ks]),
+                       A_rate=np.concatenate([c.A_rate for c in ks]), residuals=tuple(r for c in ks for r in c.residuals),
+                       statuses=tuple(st for c in ks for st in c.statuses), seconds=sum(c.seconds for c in ks))
+    return LPVController.from_grid(plant.rho, _unscaled(k, T_u, T_y), plant.name), np.array(used)
 
 
 def bases_of(plant: GriddedLPV, quadratic: bool, constant_R: bool) -> tuple[Basis, Basis]:

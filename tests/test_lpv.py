@@ -7,6 +7,7 @@ normlpv = 0.9250 at BackOffFactor 1.02, so its minimum is at most 0.925 and abou
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -20,6 +21,7 @@ from synthesis.lpv import GriddedLPV, LPVError, lpvsyn, wu1996
 from synthesis.lpv.files import load_controller, load_plant, save_controller, save_plant
 from synthesis.lpv.syn import controller_on, min_gamma
 
+FULL = os.environ.get("BEAMCTL_FULL_TESTS") == "1"
 #: a small version of the example for the sanity relations: 3 grid points on [-0.5, 0.5] rad
 SMALL_GRID = np.linspace(-0.5, 0.5, 3)
 PUBLISHED_MIN_ESTIMATE = wu1996.PUBLISHED_NORMLPV / wu1996.PUBLISHED_BACKOFF  # 0.907
@@ -62,6 +64,8 @@ def test_wu_controller_on_a_4x_denser_grid(wu_result):
     Interpolating the 7 grid controllers' matrices instead left 15 of the 18 points in between unstable.
     """
     dense = np.linspace(-np.pi, np.pi, 4 * (len(wu1996.GRID) - 1) + 1)
+    if not FULL:  # CI: the first two intervals of the design grid (9 of the 25 points, ~10 s instead of ~27 s)
+        dense = dense[:9]
     plant = wu1996.plant(dense)
     K, levels = controller_on(wu_result, plant)
     worst = 0.0
@@ -72,18 +76,19 @@ def test_wu_controller_on_a_4x_denser_grid(wu_result):
         assert norm <= levels[i] * (1 + 1e-3), f"rho = {rho}: frozen norm {norm} above the certified {levels[i]}"
         worst = max(worst, norm)
     np.testing.assert_allclose(levels[::4], wu_result.gamma)  # the design's own grid points at gamma
-    print(f"25 points: largest frozen norm {worst:.4f}, levels {levels.min():.4f}..{levels.max():.4f} "
+    print(f"{len(dense)} points: largest frozen norm {worst:.4f}, levels {levels.min():.4f}..{levels.max():.4f} "
           f"(gamma {wu_result.gamma:.4f})")
     assert levels.max() <= 1.5 * wu_result.gamma
 
 
 def test_sanity_relations_of_gamma():
     """gamma >= frozen LTI bound; not decreasing in the rate bound; quadratic >= rate-bounded."""
-    slow, lti = min_gamma(wu1996.plant(SMALL_GRID, 0.5))
-    fast, _ = min_gamma(wu1996.plant(SMALL_GRID, 5.0))
-    quad, _ = min_gamma(wu1996.plant(SMALL_GRID, 5.0), quadratic=True)
+    rtol = 0.02  # bisection tolerance: the relations below are tested to it
+    slow, lti = min_gamma(wu1996.plant(SMALL_GRID, 0.5), gamma_rtol=rtol)
+    fast, _ = min_gamma(wu1996.plant(SMALL_GRID, 5.0), gamma_rtol=rtol)
+    quad, _ = min_gamma(wu1996.plant(SMALL_GRID, 5.0), quadratic=True, gamma_rtol=rtol)
     print(f"LTI {lti:.4f} <= rate 0.5: {slow:.4f} <= rate 5: {fast:.4f} <= quadratic {quad:.4f}")
-    tol = 1.01  # the bisection's tolerance
+    tol = 1 + rtol
     assert lti <= slow * tol and slow <= fast * tol and fast <= quad * tol
 
 

@@ -109,9 +109,9 @@ class GriddedLPV:
     A, B, C, D
         (N, n, n), (N, n, m), (N, p, n), (N, p, m): the system at each grid point.
     n_u, n_y
-        Number of controls (the last ``n_u`` inputs) and of measurements (the last ``n_y`` outputs).
-        For a closed loop to be analysed (no controller), use :meth:`closed` data with n_u = n_y = 0
-        via :func:`synthesis.lpv.lpvnorm`'s closed-loop form.
+        Number of controls (the last ``n_u`` inputs) and of measurements (the last ``n_y`` outputs),
+        each at least 1 and fewer than the inputs / outputs (a plant, not a closed loop: ``lpvnorm``
+        closes it with a controller).
     rate_bounds
         (2,) ``[lower, upper]`` bound on d rho/dt (unit of rho per s); lower <= 0 <= upper.
     basis, basis_deriv

@@ -151,28 +151,31 @@ def test_plant_file_round_trip_and_refusals(tmp_path):
         load_plant(tmp_path / "f.npz")
 
 
-def test_cli_lpvsyn_and_lpvnorm_on_a_plant_file(tmp_path):
+def test_cli_lpvsyn_and_lpvnorm_on_a_plant_file(tmp_path, capsys):
+    """The commands in-process (``hil.cli.main``, the parser and handlers ``beamctl`` runs; the
+    console script itself is exercised by the other CLI tests)."""
+    from hil.cli import main
+
     plant_file = save_plant(wu1996.plant(SMALL_GRID, 5.0), tmp_path / "small.npz")
     k_file = tmp_path / "K.npz"
-    cmd = [sys.executable, "-m", "hil.cli", "lpvsyn", str(plant_file), "--quadratic", "--out", str(k_file), "--json"]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    syn = json.loads(out.stdout)
+    capsys.readouterr()
+    assert main(["lpvsyn", str(plant_file), "--quadratic", "--out", str(k_file), "--json"]) == 0
+    syn = json.loads(capsys.readouterr().out)
     assert {"gamma", "status", "seconds", "n_states"} <= set(syn)
     assert syn["n_states"] == 8 and syn["gamma"] >= syn["gamma_min"] >= syn["gamma_lti"] * (1 - 1e-3)
     K, gamma, meta = load_controller(k_file)
     assert gamma == pytest.approx(syn["gamma"]) and meta["quadratic"] is True
-    out = subprocess.run([sys.executable, "-m", "hil.cli", "lpvnorm", str(plant_file), str(k_file), "--quadratic",
-                          "--json"], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    norm = json.loads(out.stdout)
+    assert main(["lpvnorm", str(plant_file), str(k_file), "--quadratic", "--json"]) == 0
+    norm = json.loads(capsys.readouterr().out)
     # lpvnorm is an upper bound of the frozen norms; the quadratic design's closed-loop P is constant, so it is
-    # in lpvnorm's basis: at most the design level (unbalanced coordinates gave 3.43 against 2.50, measured)
-    # (to lpvnorm's bisection tolerance of 1 %: measured 2.4987 against 2.4949 on these 2 points)
+    # in lpvnorm's basis: at most the design level (unbalanced coordinates gave 3.43 against 2.50, measured),
+    # to lpvnorm's bisection tolerance of 1 % (measured 2.4987 against 2.4949 on these 2 points)
     assert norm["certified"] and norm["max_frozen_hinf"] <= norm["gamma"] <= syn["gamma"] * 1.01
-    bad = subprocess.run([sys.executable, "-m", "hil.cli", "lpvsyn", str(tmp_path / "missing.npz")],
+    assert main(["lpvsyn", str(tmp_path / "missing.npz")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = subprocess.run([sys.executable, "-m", "hil.cli", "lpvsyn", str(plant_file), "--backoff", "0.5"],
                          capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "no such file" in bad.stderr
+    assert bad.returncode == 2 and "--backoff: expected a number >= 1" in bad.stderr
 
 
 def test_controller_file_round_trip(tmp_path, wu_result):

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
+from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one for both
 from synthesis.genplant import Vertex
 from synthesis.lmi import _ACCEPTED, SolverChoice, _brl, _controller_from_hats, _embed, _null_bases, _sgc_lmi, _sym
 
@@ -351,16 +352,6 @@ def _pairs(k: tuple) -> tuple:
 
 def _sym_np(L: NDArray) -> NDArray:
     return (L + L.T) / 2
-
-
-def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDArray[np.float64]:
-    """X_cl with X_cl Pi_1 = Pi_2, Pi_1 = [[Y, I], [M', 0]], Pi_2 = [[I, X], [0, N']] (states [plant, controller])."""
-    k = X.shape[0]
-    I, Z = np.eye(k), np.zeros((k, k))
-    Pi1 = np.block([[Y, I], [M.T, Z]])
-    Pi2 = np.block([[I, X], [Z, N.T]])
-    X_cl = np.linalg.solve(Pi1.T, Pi2.T).T
-    return (X_cl + X_cl.T) / 2
 
 
 # --- analysis -----------------------------------------------------------------------------------

@@ -67,6 +67,9 @@ class Client:
         self.sock.setsockopt(zmq.REQ_RELAXED, 1)
         self.sock.setsockopt(zmq.REQ_CORRELATE, 1)
         self.sock.setsockopt(zmq.RCVTIMEO, timeout_ms)
+        # a REQ socket whose only peer is gone or never completed its CurveZMQ handshake blocks in send()
+        # forever (measured: a hung suite); with a send timeout it raises zmq.Again like a lost reply
+        self.sock.setsockopt(zmq.SNDTIMEO, timeout_ms)
         if curve is not None:
             pub, sec, server_pub = curve
             self.sock.curve_publickey, self.sock.curve_secretkey, self.sock.curve_serverkey = pub, sec, server_pub

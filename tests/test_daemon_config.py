@@ -124,11 +124,9 @@ def test_curve_keys_admit_only_authorised_clients(tmp_path):
         assert good("status")["state"] == "unconfigured"  # the intruder's estop never arrived
         assert good("shutdown")["state"] == "finalized"
         assert d.proc.wait(20) == 0
-        for cl in (intruder, plain, good):
-            cl.close()
     finally:
         d.kill()
-        ctx.term()
+        ctx.destroy(linger=0)  # closes every client socket too: term() would wait for them after a failure
 
 
 def test_request_validation_in_process(tmp_path):

@@ -35,6 +35,7 @@ then checks the result against the unreduced plant without trusting any of this.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -44,6 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
+from synthesis.bisection import NoFeasibleLevel, smallest_level
 from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
 from synthesis.lmi import (RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
@@ -86,6 +88,11 @@ class SynthesisOptions:
     # back-offs tried in order by the rate-bounded branch: its controller LMI (SGC variables affine
     # in the load, both rate signs) fails closer to the optimum (measured: Clarabel "error" at 1.15)
     rate_backoff: tuple[float, ...] = (1.5, 2.0, 3.0)
+    # bounded-rate route: the level minimised in one solve (Clarabel with its robust KKT settings; the
+    # defaults end in "error" on this problem, measured), then confirmed by one check at
+    # level / (1 + gamma_rtol), instead of bracketing from gamma_start: 2 solves instead of 11 on the
+    # defaults (measured); False: the bracketing search only
+    minimise_gamma: bool = True
 
     def __post_init__(self) -> None:
         if self.backoff < 1.0 or any(b < 1.0 for b in self.backoff_retry):
@@ -267,13 +274,18 @@ def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDA
 
 def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverChoice | None = None,
                  say: Callable[[str, float], None] | None = None,
-                 solve: Callable[[float], Any] | None = None) -> tuple[float, float, "RSSolution", list[dict]]:
-    """Bracket, then bisect (geometrically) the smallest gamma at which :func:`solve_rs` is feasible.
+                 solve: Callable[[float], Any] | None = None,
+                 first: Any = None) -> tuple[float, float, "RSSolution", list[dict]]:
+    """Bracket, then bisect (geometrically) the smallest gamma at which :func:`solve_rs` is feasible
+    (:func:`synthesis.bisection.smallest_level`).
 
     ``solve(gamma)`` replaces :func:`solve_rs` (e.g. the rate-bounded problem); it returns an
-    object with ``feasible``, ``status`` and ``seconds``.
+    object with ``feasible``, ``status`` and ``seconds``. ``first``: a solution of the problem with
+    gamma minimised; when accepted, its level is the first upper bound and the first check sits at
+    ``first.gamma / (1 + options.gamma_rtol)`` (one check confirms it), instead of the bracketing
+    search from ``options.gamma_start``.
 
-    At most ``options.max_bisections`` feasibility solves. Returns ``(lo, hi, best, log)``:
+    At most ``options.max_bisections`` feasibility solves (``first`` not counted). Returns ``(lo, hi, best, log)``:
     ``hi`` the smallest gamma shown feasible (``best`` its solution), ``lo`` the largest not
     shown feasible (infeasible or a solver failure), ``log`` one dict per solve.
 
@@ -283,53 +295,23 @@ def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverC
         If no gamma up to 1e6 is feasible within the solve budget.
     """
     solver = solver or SolverChoice(options.solver, options.eps)
-    say = say or (lambda msg, frac: None)
     log: list[dict] = []
-
     solve = solve or (lambda g: solve_rs(verts, g, beta_max=options.beta_max, solver=solver))
 
-    def attempt(g: float) -> RSSolution:
+    def attempt(g: float):
         sol = solve(g)
         log.append({"gamma": g, "status": sol.status, "feasible": sol.feasible, "seconds": sol.seconds})
         return sol
 
-    g = options.gamma_start
-    best = attempt(g)
-    lo, hi = 0.0, math.inf
-    n_solves = 1
-    if best.feasible:
-        hi = g
-        while n_solves < options.max_bisections:  # search down for a level not shown feasible
-            g /= 4.0
-            sol = attempt(g)
-            n_solves += 1
-            if not sol.feasible:
-                lo = g
-                break
-            hi, best = g, sol
-    else:
-        lo = g
-        while n_solves < options.max_bisections and g < 1e6:
-            g *= 4.0
-            sol = attempt(g)
-            n_solves += 1
-            say(f"bracketing: gamma {g:.4g} {'feasible' if sol.feasible else 'not feasible'}", 0.1)
-            if sol.feasible:
-                hi, best = g, sol
-                break
-            lo = g
-    if not math.isfinite(hi):
-        raise SynthesisError(f"no feasible gamma found up to {g:.3g} ({n_solves} solves); last: {log[-1]}")
-    while n_solves < options.max_bisections and lo > 0 and hi / lo > 1 + options.gamma_rtol:
-        mid = math.sqrt(lo * hi)
-        sol = attempt(mid)
-        n_solves += 1
-        if sol.feasible:
-            hi, best = mid, sol
-        else:
-            lo = mid
-        say(f"bisection: gamma in [{lo:.4g}, {hi:.4g}]", 0.1 + 0.6 * min(1.0, n_solves / 12.0))
-    return lo, hi, best, log
+    if first is not None:
+        log.append({"gamma": first.gamma, "status": first.status, "feasible": first.feasible,
+                    "seconds": first.seconds, "stage": "min_gamma"})
+    try:
+        b = smallest_level(attempt, rtol=options.gamma_rtol, first=first, start=options.gamma_start,
+                           max_solves=options.max_bisections, say=say)
+    except NoFeasibleLevel as exc:
+        raise SynthesisError(f"{exc}; last: {log[-1]}") from None
+    return b.lo, b.hi, b.best, log
 
 
 def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisOptions = SynthesisOptions(),
@@ -474,8 +456,13 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
         return solve_rs_rate_bounded(vs, g, rate=rate, grid=grid, alpha=alpha, beta_max=beta, solver=solver)
 
     t0 = time.perf_counter()
+    first = None
+    if options.minimise_gamma:
+        say("minimising gamma", 0.1)
+        first = solve_rs_rate_bounded(verts, None, rate=rate, grid=grid, beta_max=options.beta_max,
+                                      solver=dataclasses.replace(solver, robust_kkt=True))
     lo, hi, best, log = bisect_gamma(verts, options, solver, say,
-                                     solve=lambda g: solve(verts, g, 1.0, options.beta_max))
+                                     solve=lambda g: solve(verts, g, 1.0, options.beta_max), first=first)
     seconds["bisection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     failures = []

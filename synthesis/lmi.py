@@ -73,6 +73,9 @@ _SOLVER_OPTIONS = {
     "scs": dict(eps_abs=1e-7, eps_rel=1e-7, max_iters=200_000),
 }
 _ACCEPTED = ("optimal", "optimal_inaccurate")
+#: duality-gap tolerance of the controller reconstructions (:meth:`SolverChoice.solve`): their objective, the
+#: smallest controller, only needs to be near its minimum; their LMIs are checked by eigenvalues
+RECONSTRUCTION_GAP_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -96,14 +99,22 @@ class SolverChoice:
         if not (0 < self.eps < 1e-2):
             raise ValueError(f"eps must be in (0, 1e-2), got {self.eps}")
 
-    def solve(self, problem: cp.Problem) -> str:
-        """Solve; a solver crash is reported as status ``"error"`` instead of an exception."""
-        status = self._solve(problem, self.robust_kkt)
+    def solve(self, problem: cp.Problem, objective_tol: float | None = None) -> str:
+        """Solve; a solver crash is reported as status ``"error"`` instead of an exception.
+
+        ``objective_tol``: Clarabel's duality-gap tolerance (absolute and relative) for a problem whose
+        objective is a preference among feasible points, not the answer (the controller reconstructions:
+        the smallest controller). Feasibility keeps its 1e-8 and the caller's eigenvalue check. With the
+        1e-8 gap, the default synthesis' reconstruction at back-off 1.5 ended in "NumericalError" at a
+        relative gap of 8.9e-5 with residuals of 4e-10 (a valid controller, discarded); on a design level
+        0.06 % higher it stalled at 1.8e-4 (measured), hence 1e-3.
+        """
+        status = self._solve(problem, self.robust_kkt, objective_tol)
         if status == "error" and self.retry_robust and not self.robust_kkt and self.name == "clarabel":
-            status = self._solve(problem, True)
+            status = self._solve(problem, True, objective_tol)
         return status
 
-    def _solve(self, problem: cp.Problem, robust_kkt: bool) -> str:
+    def _solve(self, problem: cp.Problem, robust_kkt: bool, objective_tol: float | None = None) -> str:
         try:
             with warnings.catch_warnings():
                 # "solution may be inaccurate": every accepted solution is re-checked by the caller
@@ -111,6 +122,8 @@ class SolverChoice:
                 opts = dict(_SOLVER_OPTIONS[self.name])
                 if self.name == "clarabel" and robust_kkt:
                     opts.update(chordal_decomposition_enable=False, static_regularization_constant=1e-6)
+                if self.name == "clarabel" and objective_tol is not None:
+                    opts.update(tol_gap_abs=objective_tol, tol_gap_rel=objective_tol)
                 problem.solve(solver=SOLVERS[self.name], **opts)
         except cp.SolverError:
             return "error"
@@ -264,7 +277,7 @@ def rate_bounded_residual(vertices: Sequence[Vertex], gamma: float, rate: float,
     return max(worst, -coupling)
 
 
-def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: float, grid: int = 7,
+def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float | None, *, rate: float, grid: int = 7,
                           alpha: float = 1.0, beta_max: float = 1e6,
                           solver: SolverChoice = SolverChoice()) -> RateBoundedSolution:
     """Is level ``gamma`` reachable when F_x(t) varies at a bounded rate? (parameter-dependent Lyapunov).
@@ -278,6 +291,8 @@ def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: flo
     (imposed at both ends, which covers the segment: the constraints are affine in lam). A solution
     is accepted only if every LMI holds at the returned values with margin ``solver.eps / 10``.
     R constant is what keeps the controller free of dF_x/dt (:func:`reconstruct_rate_bounded`).
+    ``gamma=None``: the level is a variable and minimised; the returned ``gamma`` is then the level
+    found (accepted only if the LMIs hold there).
     This is the general gridded LPV problem (``synthesis.lpv.lmis.solve_synthesis_lmi``) with the
     bases {1} for R and {1, lam} for S.
     """
@@ -291,9 +306,9 @@ def solve_rs_rate_bounded(vertices: Sequence[Vertex], gamma: float, *, rate: flo
     sol = solve_synthesis_lmi(parts, bR, bS, rates, gamma, alpha=alpha, beta_max=beta_max, solver=solver,
                               r_points=ends, coupling_points=ends)
     if not sol.feasible:
-        return RateBoundedSolution(sol.status, gamma, None, None, None, sol.seconds, sol.residual)
+        return RateBoundedSolution(sol.status, sol.gamma, None, None, None, sol.seconds, sol.residual)
     (R,), (S0, S1) = sol.R, sol.S
-    return RateBoundedSolution(sol.status, gamma, R, S0, S1, sol.seconds, sol.residual)
+    return RateBoundedSolution(sol.status, sol.gamma, R, S0, S1, sol.seconds, sol.residual)
 
 
 @dataclass(frozen=True)
@@ -403,7 +418,7 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
         A_K, *_ = _controller_from_hats(v, X, Y, M, k.N(lam), *hs)
         norms.append(cp.norm(A_K, "fro"))
     t0 = time.perf_counter()
-    status = solver.solve(cp.Problem(cp.Minimize(cp.maximum(*norms)), cons))
+    status = solver.solve(cp.Problem(cp.Minimize(cp.maximum(*norms)), cons), objective_tol=RECONSTRUCTION_GAP_TOL)
     dt = time.perf_counter() - t0
     if status not in _ACCEPTED or k.hats0[0].value is None:
         raise RuntimeError(f"rate-bounded controller reconstruction failed: solver status {status!r}")

@@ -7,6 +7,8 @@ by entry (they are not unique).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import os
@@ -16,6 +18,7 @@ import control
 import numpy as np
 import pytest
 
+import synthesis.gainsched
 from hil.cli import main as beamctl
 from rt_core.artifact import schedule_through, FORMAT_VERSION, ControllerArtifact
 from synthesis.discretize import tustin
@@ -76,9 +79,42 @@ def quadratic_design() -> DesignParams:
     return load_params(PAPER_QUADRATIC_TOML)
 
 
+def _cli_synthesize_argv(out: Path) -> list[str]:
+    """`beamctl synthesize` of the quadratic artifact: what rt_core/data/controller_quadratic.npz came from."""
+    return ["synthesize", "--params", str(PAPER_QUADRATIC_TOML), "--load-rate", "arbitrary", "--out", str(out), "--json"]
+
+
 @pytest.fixture(scope="module")
-def result(quadratic_design):
-    return synthesize(quadratic_design, options=QUADRATIC)
+def cli_synthesis(tmp_path_factory):
+    """`beamctl synthesize` on examples/paper_quadratic.toml, arbitrary load rate, once for the module (~25 s):
+    its exit status, its stdout, its artifact, and each ``synthesize(...)`` call it made with its result.
+
+    The command's synthesis is synthesize(quadratic_design, options=QUADRATIC) (checked in ``result``), so
+    the LMI tests use its result instead of running the same synthesis a second time. The calls are seen
+    through a pass-through wrapper: the real synthesize runs with the command's own arguments."""
+    real, calls = synthesis.gainsched.synthesize, []
+
+    def recorded(design, **kwargs):
+        res = real(design, **kwargs)
+        calls.append({"design": design, "kwargs": kwargs, "result": res})
+        return res
+
+    out = tmp_path_factory.mktemp("cli_synthesize") / "k.npz"
+    stdout = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(stdout):
+        mp.setattr(synthesis.gainsched, "synthesize", recorded)
+        rc = beamctl(_cli_synthesize_argv(out))
+    return {"rc": rc, "stdout": stdout.getvalue(), "out": out, "calls": calls}
+
+
+@pytest.fixture(scope="module")
+def result(cli_synthesis, quadratic_design):
+    """synthesize(quadratic_design, options=QUADRATIC): the one the CLI ran (the same call, asserted)."""
+    assert cli_synthesis["rc"] == 0 and len(cli_synthesis["calls"]) == 1, cli_synthesis
+    call = cli_synthesis["calls"][0]
+    assert call["design"] == quadratic_design
+    assert call["kwargs"]["options"] == QUADRATIC and call["kwargs"].get("n_channels", 1) == 1, call["kwargs"]
+    return call["result"]
 
 
 def _hinfsyn_gamma(v) -> float:
@@ -187,7 +223,8 @@ def test_reconstruction_is_certified_when_the_lyapunov_variables_do_not_commute(
     # decides whether the rebuilt closed loop is the certified one (M N' = I - X Y: unstable).
     gp = build_generalized_plant(design, 1)
     v = design_coordinates(gp, SynthesisOptions())[0][0]
-    _, hi, _, _ = bisect_gamma([v], SynthesisOptions(gamma_start=0.5, gamma_rtol=0.05))
+    # any level shown feasible will do (the bracket to 50 %: 5 solves instead of 8 to 5 %), with margin
+    _, hi, _, _ = bisect_gamma([v], SynthesisOptions(gamma_start=0.5, gamma_rtol=0.5))
     gamma = 1.5 * hi
     sol = solve_rs([v], gamma, alpha=1.2, beta_max=1e4)
     T, _ = rs_balancing(sol.R, sol.S)
@@ -414,11 +451,12 @@ def test_the_default_controller_integrates_and_its_dc_loop_gain_is_large():
         assert L[0] >= DC_LOOP_GAIN_MIN and L[0] > 5 * L[1], (F, L)
 
 
-def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys):
-    out = tmp_path / "k.npz"
-    assert beamctl(["synthesize", "--params", str(PAPER_QUADRATIC_TOML), "--load-rate", "arbitrary",
-                    "--out", str(out), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
+def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys, cli_synthesis):
+    # the synthesis: `beamctl synthesize ... --json` run once for the module (the fixture; its result is the
+    # LMI tests' `result`)
+    out = cli_synthesis["out"]
+    assert cli_synthesis["rc"] == 0
+    summary = json.loads(cli_synthesis["stdout"])
     for key in ("gamma", "solver", "status", "seconds", "order", "artifact", "load_rate_N_per_s", "segments"):
         assert key in summary
     assert summary["order"] == 2 * summary["order_per_channel"] and math.isfinite(summary["gamma"])
@@ -544,6 +582,8 @@ def test_options_are_validated():
 
 @pytest.mark.parametrize("load_rate", [None, 1e5], ids=["arbitrary-rate", "bounded-rate"])
 def test_infeasible_budget_raises(design, load_rate):
-    # with a single solve allowed and a start far below the optimum, no feasible gamma is found
+    # with a single solve allowed and a start far below the optimum, no feasible gamma is found (the bracketing
+    # search: the bounded-rate route's minimising solve would find one)
     with pytest.raises(SynthesisError, match="no feasible gamma"):
-        synthesize(design, options=SynthesisOptions(max_bisections=1, gamma_start=1e-3, load_rate_N_per_s=load_rate))
+        synthesize(design, options=SynthesisOptions(max_bisections=1, gamma_start=1e-3, load_rate_N_per_s=load_rate,
+                                                    minimise_gamma=False))

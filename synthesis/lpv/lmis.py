@@ -43,7 +43,7 @@ import scipy.linalg
 
 from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one for both
 from synthesis.genplant import Vertex
-from synthesis.lmi import _ACCEPTED, SolverChoice, _brl, _controller_from_hats, _embed, _null_bases, _sgc_lmi, _sym
+from synthesis.lmi import _ACCEPTED, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed, _null_bases, _sgc_lmi, _sym
 
 __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
            "analysis_lmi", "analysis_residual", "AnalysisSolution"]
@@ -304,7 +304,6 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
     Raises RuntimeError when a solve fails or a BRL does not hold a posteriori.
     """
     n = parts[0].n
-    p2, m2 = parts[0].C2.shape[0], parts[0].B2.shape[1]
     A_l, B_l, C_l, D_l, A_r, res_l, st_l, P_l = [], [], [], [], [], [], [], []
     t_all = 0.0
     MinvT = np.linalg.inv(M.T)
@@ -312,26 +311,18 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         X, Y = bS.at(S_k, i), bR.at(R_k, i)
         dX, dY = bS.rate_at(S_k, i), bR.rate_at(R_k, i)
         N = (np.eye(n) - X @ Y) @ MinvT
-        hats = (cp.Variable((n, n)), cp.Variable((n, p2)), cp.Variable((m2, n)), cp.Variable((m2, p2)))
         use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
-        cons = []
-        for nu in use_rates:
-            L = _sym(_sgc_with_rates(v, X, Y, gamma, hats, dX, dY, nu, cp))
-            cons.append(L << -solver.eps * np.eye(L.shape[0]))
-        # the smallest controller [A_K B_K; C_K D_K] (Frobenius): strictly convex in the SGC variables, so the
-        # solution is unique and moves continuously with the data from one grid point to the next (M constant,
-        # N(rho) smooth), which is what makes interpolating the matrices between grid points meaningful;
-        # minimising ||A_K|| alone left B_K, C_K free to jump (an unstable interpolated loop on the Wu et al.
-        # example, measured)
-        K_all = cp.bmat(list(map(list, _pairs(_controller_from_hats(v, X, Y, M, N, *hats)))))
-        t0 = time.perf_counter()
-        status = solver.solve(cp.Problem(cp.Minimize(cp.norm(K_all, "fro")), cons))
-        t_all += time.perf_counter() - t0
-        if status not in _ACCEPTED or hats[0].value is None:
+        # the smallest controller lies on the LMIs' boundary: an inaccurate solve can miss the margin by about
+        # its own size there (+1.5e-6 at one point of the Wu et al. example at back-off 1.02, measured), so a
+        # point that fails the check is solved again with a ten times larger margin, then with the loose gap
+        # of the beam's reconstruction (which, tried first, missed the check at another point: +1.0e-5)
+        for margin, gap in ((solver.eps, None), (10 * solver.eps, None), (solver.eps, RECONSTRUCTION_GAP_TOL)):
+            hv, status, worst, dt = _reconstruct_point(v, X, Y, M, N, gamma, dX, dY, use_rates, margin, solver, gap)
+            t_all += dt
+            if hv is not None and worst < 0:
+                break
+        if hv is None:
             raise RuntimeError(f"controller reconstruction failed at grid point {i}: solver status {status!r}")
-        hv = tuple(h.value for h in hats)
-        worst = max(float(np.linalg.eigvalsh(_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np))).max())
-                    for nu in use_rates)
         if not worst < 0:
             raise RuntimeError(f"controller reconstruction at grid point {i}: the BRL does not hold a posteriori "
                                f"(largest eigenvalue {worst:.3g}, solver status {status!r})")
@@ -343,6 +334,32 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         P_l.append(_closed_loop_lyapunov(X, Y, M, N))
     return GridController(A=np.stack(A_l), B=np.stack(B_l), C=np.stack(C_l), D=np.stack(D_l), A_rate=np.stack(A_r),
                           residuals=tuple(res_l), statuses=tuple(st_l), seconds=t_all, P_cl=tuple(P_l))
+
+
+def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, margin: float,
+                       solver: SolverChoice, gap_tol: float | None = None):
+    """One grid point of :func:`reconstruct`: (SGC values or None, status, largest BRL eigenvalue, seconds)."""
+    n, p2, m2 = v.n, v.C2.shape[0], v.B2.shape[1]
+    hats = (cp.Variable((n, n)), cp.Variable((n, p2)), cp.Variable((m2, n)), cp.Variable((m2, p2)))
+    cons = []
+    for nu in use_rates:
+        L = _sym(_sgc_with_rates(v, X, Y, gamma, hats, dX, dY, nu, cp))
+        cons.append(L << -margin * np.eye(L.shape[0]))
+    # the smallest controller [A_K B_K; C_K D_K] (Frobenius): strictly convex in the SGC variables, so the
+    # solution is unique and moves continuously with the data from one grid point to the next (M constant,
+    # N(rho) smooth), which is what makes interpolating the matrices between grid points meaningful;
+    # minimising ||A_K|| alone left B_K, C_K free to jump (an unstable interpolated loop on the Wu et al.
+    # example, measured)
+    K_all = cp.bmat(list(map(list, _pairs(_controller_from_hats(v, X, Y, M, N, *hats)))))
+    t0 = time.perf_counter()
+    status = solver.solve(cp.Problem(cp.Minimize(cp.norm(K_all, "fro")), cons), objective_tol=gap_tol)
+    dt = time.perf_counter() - t0
+    if status not in _ACCEPTED or hats[0].value is None:
+        return None, status, float("nan"), dt
+    hv = tuple(h.value for h in hats)
+    worst = max(float(np.linalg.eigvalsh(_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np))).max())
+                for nu in use_rates)
+    return hv, status, worst, dt
 
 
 def _pairs(k: tuple) -> tuple:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from synthesis.bisection import NoFeasibleLevel, smallest_level
 from synthesis.lmi import SolverChoice, closed_loop
 from synthesis.lpv.lmis import Basis, analysis_lmi
 from synthesis.lpv.syn import LPVController
@@ -96,32 +97,17 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     first = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
     # the minimising solve ends inaccurate above the optimum (2.76 against 2.51 certified by a fixed level,
     # measured): bisect fixed levels between the largest frozen norm and it (or a level found by doubling)
-    sol = _bisect(lambda g: analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice), mf, gamma_rtol,
-                  first if first.certified else None)
+    tried = []
+
+    def check(g: float):
+        tried.append(analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice))
+        return tried[-1]
+
+    try:
+        sol = smallest_level(check, rtol=gamma_rtol, ok=lambda a: a.certified, first=first,
+                             start=1.5 * mf if mf > 0 else 1.0, lo=mf, step=2.0, max_solves=40).best
+    except NoFeasibleLevel:
+        sol = tried[-1]  # not certified: reported as such
     seconds["lmi"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_all
     return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds)
-
-
-def _bisect(check, lo: float, rtol: float, start=None):
-    """The smallest level certified by ``check(gamma)``, to ``rtol``, above the lower bound ``lo`` (> 0);
-    ``start``: an already certified solution (its level is the first upper bound)."""
-    if start is not None:
-        hi, best = start.gamma, start
-    else:
-        hi, best = 1.5 * lo, None
-        for _ in range(24):  # up to 1.5 * 2^23 times the frozen norm
-            best = check(hi)
-            if best.certified:
-                break
-            lo, hi = hi, 2 * hi
-    if best is None or not best.certified:
-        return best
-    while hi / lo > 1 + rtol:
-        mid = (lo * hi) ** 0.5
-        sol = check(mid)
-        if sol.certified:
-            hi, best = mid, sol
-        else:
-            lo = mid
-    return best

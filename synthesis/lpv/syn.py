@@ -28,11 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rt_core.schedule import PiecewiseAffine
+from synthesis.bisection import NoFeasibleLevel, smallest_level
 from synthesis.gainsched import SynthesisError, lyapunov_factors
 from synthesis.lmi import SolverChoice, rs_balancing
 from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthesis_lmi
 from synthesis.genplant import Vertex
-from synthesis.lpv.system import GriddedLPV, LPVError
+from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
 
 __all__ = ["lpvsyn", "controller_on", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
 
@@ -147,6 +148,19 @@ def _normalised(parts: list[Vertex]) -> tuple[list[Vertex], list[NDArray], list[
     return out, T_u, T_y
 
 
+def _state_scaling(parts: list[Vertex]) -> NDArray[np.float64]:
+    """Diagonal state similarity (x = T x~, powers of 2) that balances |A|, |B|, |C| over the grid.
+
+    The closed loops and the synthesis' optimum do not depend on the plant's state coordinates, but the
+    conic solver does: on the Wu et al. example (states from a pole at -1000 to one at -0.2) Clarabel's
+    minimising solve stalled at 1.110 unscaled and reached 0.914 (certified) scaled, measured. The
+    controller's matrices do not depend on it either (its input and output are u and y); the Lyapunov
+    matrices R, S of the result are in the scaled coordinates (``lyapunov["T"]`` includes it).
+    """
+    d = diagonal_scaling([(v.A, np.hstack([v.B1, v.B2]), np.vstack([v.C1, v.C2])) for v in parts])
+    return np.diag(d)
+
+
 def _unscaled(k: GridController, T_u: list[NDArray], T_y: list[NDArray]) -> GridController:
     """The controller of the plant before :func:`_normalised`: B_K T_y, T_u C_K, T_u D_K T_y."""
     B = np.stack([Bk @ Ty for Bk, Ty in zip(k.B, T_y)])
@@ -164,8 +178,8 @@ def _feasible(parts, bR, bS, rates, g, beta_max, choice, log):
 
 def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds):
     """(gamma_min, its solution, the LTI bound): a lower bound from the frozen LTI problems, an upper one
-    from one minimising solve, then bisection of the fixed-level problem between them (Clarabel answers
-    those cleanly; its minimising solve ends inaccurate on the Wu et al. example, 20 % above the optimum)."""
+    from one minimising solve, then the fixed-level problem between them (:func:`synthesis.bisection.
+    smallest_level`): a certified minimum is confirmed by one check at level / (1 + gamma_rtol)."""
     t0 = time.perf_counter()
     lo = lti_lower_bound(plant)
     seconds["lti_bound"] = time.perf_counter() - t0
@@ -175,15 +189,21 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
                 "seconds": first.seconds, "build_seconds": first.build_seconds})
     if first.feasible and first.status == "optimal":
         return first.gamma, first, lo
-    g_min, best = _bisect(lambda g: _feasible(parts, bR, bS, rates, g, beta_max, choice, log), lo, first, gamma_rtol,
-                          say)
-    return g_min, best, lo
+    start = first.gamma if math.isfinite(first.gamma) and first.gamma > lo else max(2 * lo, 1.0)
+    try:
+        b = smallest_level(lambda g: _feasible(parts, bR, bS, rates, g, beta_max, choice, log), rtol=gamma_rtol,
+                           first=first, start=start, lo=lo, step=2.0, max_solves=40, say=say)
+    except NoFeasibleLevel as exc:
+        raise SynthesisError(f"lpvsyn: {exc}; last: {log[-1]}") from None
+    return b.hi, b.best, lo
 
 
 def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "clarabel",
               eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01) -> tuple[float, float]:
     """(gamma_min, frozen LTI bound) of :func:`lpvsyn`'s first stage, without the controller."""
     parts, _, _ = _normalised(plant.partitions())
+    T_x = _state_scaling(parts)
+    parts = [v.transformed(T_x) for v in parts]
     bR, bS = bases_of(plant, quadratic, constant_R)
     rates = (0.0,) if bS.constant and bR.constant else plant.rates
     g, _, lo = _min_gamma(parts, bR, bS, rates, plant, SolverChoice(solver, eps, robust_kkt=True), beta_max,
@@ -204,29 +224,6 @@ def lti_lower_bound(plant: GriddedLPV) -> float:
         if math.isfinite(float(g)):
             best = max(best, float(g))
     return best
-
-
-def _bisect(feasible: Callable, lo: float, first, rtol: float, say) -> tuple[float, object]:
-    """Smallest level shown feasible, between the LTI bound ``lo`` and an upper level found from ``first``."""
-    hi = first.gamma if math.isfinite(first.gamma) and first.gamma > lo else max(2 * lo, 1.0)
-    best = feasible(hi)
-    n = 0
-    while not best.feasible:
-        lo, hi = hi, hi * 2.0
-        if hi > 1e6 or n > 20:
-            raise SynthesisError(f"lpvsyn: no feasible level found up to {lo:.3g} (last status {best.status})")
-        best = feasible(hi)
-        n += 1
-    lo = lo if lo > 0 else hi / 4
-    while hi / lo > 1 + rtol:
-        mid = math.sqrt(lo * hi)
-        sol = feasible(mid)
-        if sol.feasible:
-            hi, best = mid, sol
-        else:
-            lo = mid
-        say(f"bisection: gamma in [{lo:.5g}, {hi:.5g}]", 0.1 + 0.4 * min(1.0, math.log(2) / max(1e-9, math.log(hi / lo))))
-    return hi, best
 
 
 def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[float, ...] = (1.0, 1.05, 1.1, 1.25, 1.5, 2.0)
@@ -320,6 +317,8 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
     choice = SolverChoice(solver, eps, robust_kkt=True)
     t_all = time.perf_counter()
     parts, T_u, T_y = _normalised(plant.partitions())
+    T_x = _state_scaling(parts)
+    parts = [v.transformed(T_x) for v in parts]
     bR, bS = bases_of(plant, quadratic, constant_R)
     rates = (0.0,) if bS.constant and bR.constant else plant.rates
     seconds: dict[str, float] = {}
@@ -377,5 +376,5 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         controller=LPVController.from_grid(plant.rho, _unscaled(ctrl, T_u, T_y), plant.name), backoff_used=b,
         quadratic=bS.constant and bR.constant, constant_R=bR.constant, residuals=ctrl.residuals,
         coupling_margin=float(design.coupling_margin), seconds=seconds, log=log, gamma_lti=lo,
-        lyapunov={"R": R_b, "S": S_b, "M": M, "T": T, "basis_R": bR, "basis_S": bS, "rates": rates,
+        lyapunov={"R": R_b, "S": S_b, "M": M, "T": T_x @ T, "basis_R": bR, "basis_S": bS, "rates": rates,
                   "P_cl": ctrl.P_cl})

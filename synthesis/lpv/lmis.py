@@ -68,6 +68,11 @@ class Basis:
     def constant_on(cls, n_points: int) -> "Basis":
         return cls(np.ones((n_points, 1)), np.zeros((n_points, 1)))
 
+    def take(self, points: Sequence[int]) -> "Basis":
+        """The basis at the grid points ``points`` only."""
+        idx = np.asarray(points, dtype=int)
+        return Basis(self.values[idx], self.derivs[idx])
+
     def at(self, mats: Sequence, i: int):
         """sum_k values[i, k] mats[k] (numpy arrays or cvxpy expressions)."""
         return _combination(mats, self.values[i], skip_zeros=False)
@@ -281,6 +286,14 @@ class GridController:
     @property
     def n_states(self) -> int:
         return self.A.shape[1]
+
+    def take(self, points: Sequence[int]) -> "GridController":
+        """The controller at the grid points ``points`` (indices may repeat: duplicated grid points)."""
+        idx = [int(i) for i in points]
+        return GridController(A=self.A[idx], B=self.B[idx], C=self.C[idx], D=self.D[idx], A_rate=self.A_rate[idx],
+                              residuals=tuple(self.residuals[i] for i in idx),
+                              statuses=tuple(self.statuses[i] for i in idx), seconds=self.seconds,
+                              P_cl=tuple(self.P_cl[i] for i in idx) if self.P_cl else ())
 
 
 def _sgc_with_rates(v: Vertex, X, Y, gamma: float, hats, dX, dY, nu: float, lib):

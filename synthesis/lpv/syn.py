@@ -22,7 +22,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -161,6 +161,28 @@ def _state_scaling(parts: list[Vertex]) -> NDArray[np.float64]:
     return np.diag(d)
 
 
+def _distinct_points(plant: GriddedLPV) -> tuple[list[int], list[int]]:
+    """(grid points with distinct data, for each grid point the position of its twin in that list).
+
+    Two grid points whose plant matrices, basis values and basis derivatives agree to 1e-12 (relative;
+    1e-14 absolute) impose the same LMIs: a periodic parameter gridded over a full period (the Wu et
+    al. example: rho = -pi and pi, where sin differs by 2e-16) has one. They are solved once; the controller is the same at both.
+    """
+    keep: list[int] = []
+    where: list[int] = []
+    data = [np.concatenate([plant.A[i].ravel(), plant.B[i].ravel(), plant.C[i].ravel(), plant.D[i].ravel(),
+                            plant.basis[i], plant.basis_deriv[i]]) for i in range(plant.n_points)]
+    for i, d in enumerate(data):
+        for j, k in enumerate(keep):
+            if np.allclose(d, data[k], rtol=1e-12, atol=1e-14):
+                where.append(j)
+                break
+        else:
+            where.append(len(keep))
+            keep.append(i)
+    return keep, where
+
+
 def _unscaled(k: GridController, T_u: list[NDArray], T_y: list[NDArray]) -> GridController:
     """The controller of the plant before :func:`_normalised`: B_K T_y, T_u C_K, T_u D_K T_y."""
     B = np.stack([Bk @ Ty for Bk, Ty in zip(k.B, T_y)])
@@ -176,12 +198,12 @@ def _feasible(parts, bR, bS, rates, g, beta_max, choice, log):
     return sol
 
 
-def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds):
+def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds, points=None):
     """(gamma_min, its solution, the LTI bound): a lower bound from the frozen LTI problems, an upper one
     from one minimising solve, then the fixed-level problem between them (:func:`synthesis.bisection.
     smallest_level`): a certified minimum is confirmed by one check at level / (1 + gamma_rtol)."""
     t0 = time.perf_counter()
-    lo = lti_lower_bound(plant)
+    lo = lti_lower_bound(plant, points)
     seconds["lti_bound"] = time.perf_counter() - t0
     say(f"frozen LTI lower bound {lo:.5g}; minimising gamma", 0.05)
     first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
@@ -201,22 +223,24 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
 def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "clarabel",
               eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01) -> tuple[float, float]:
     """(gamma_min, frozen LTI bound) of :func:`lpvsyn`'s first stage, without the controller."""
+    keep, _ = _distinct_points(plant)
     parts, _, _ = _normalised(plant.partitions())
     T_x = _state_scaling(parts)
-    parts = [v.transformed(T_x) for v in parts]
-    bR, bS = bases_of(plant, quadratic, constant_R)
+    parts = [parts[i].transformed(T_x) for i in keep]
+    bR, bS = (b.take(keep) for b in bases_of(plant, quadratic, constant_R))
     rates = (0.0,) if bS.constant and bR.constant else plant.rates
     g, _, lo = _min_gamma(parts, bR, bS, rates, plant, SolverChoice(solver, eps, robust_kkt=True), beta_max,
-                          gamma_rtol, lambda m, f: None, [], {})
+                          gamma_rtol, lambda m, f: None, [], {}, keep)
     return g, lo
 
 
-def lti_lower_bound(plant: GriddedLPV) -> float:
-    """max over the grid of python-control's hinfsyn optimum: no LPV level can be below it (0 if unavailable)."""
+def lti_lower_bound(plant: GriddedLPV, points: Sequence[int] | None = None) -> float:
+    """max over the grid (or ``points``) of python-control's hinfsyn optimum: no LPV level can be below it
+    (0 if unavailable)."""
     import control
 
     best = 0.0
-    for i in range(plant.n_points):
+    for i in (range(plant.n_points) if points is None else points):
         try:
             _, _, g, _ = control.hinfsyn(plant.frozen(i), plant.n_y, plant.n_u)
         except Exception:  # hinfsyn's own assumptions (e.g. a stabilisability test) are not ours: no bound
@@ -316,10 +340,12 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
     say = progress or (lambda msg, frac: None)
     choice = SolverChoice(solver, eps, robust_kkt=True)
     t_all = time.perf_counter()
+    keep, where = _distinct_points(plant)
     parts, T_u, T_y = _normalised(plant.partitions())
     T_x = _state_scaling(parts)
-    parts = [v.transformed(T_x) for v in parts]
-    bR, bS = bases_of(plant, quadratic, constant_R)
+    parts = [parts[i].transformed(T_x) for i in keep]  # the LMIs on the distinct grid points
+    bR_all, bS_all = bases_of(plant, quadratic, constant_R)
+    bR, bS = bR_all.take(keep), bS_all.take(keep)
     rates = (0.0,) if bS.constant and bR.constant else plant.rates
     seconds: dict[str, float] = {}
     log: list[dict] = []
@@ -329,7 +355,8 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
 
     # 1. the smallest level
     t0 = time.perf_counter()
-    g_min, best, lo = _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds)
+    g_min, best, lo = _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds,
+                                 keep)
     seconds["min_gamma"] = time.perf_counter() - t0
     say(f"gamma_min = {g_min:.5g}", 0.5)
 
@@ -350,7 +377,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
             continue
         # reconstruct where R and S are equal and diagonal at the middle grid point (the beam's route does
         # the same): M and N then share the conditioning of I - S R evenly
-        mid = plant.n_points // 2
+        mid = where[plant.n_points // 2]
         T, _ = rs_balancing(bR.at(design.R, mid), bS.at(design.S, mid))
         Ti = np.linalg.inv(T)
         parts_b = [v.transformed(T) for v in parts]
@@ -367,6 +394,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         break
     if ctrl is None:
         raise SynthesisError("lpvsyn: no controller: " + "; ".join(failures))
+    ctrl = ctrl.take(where)  # back on every grid point
     seconds["backoff"] = time.perf_counter() - t0 - seconds.get("reconstruction", 0.0)
     seconds["total"] = time.perf_counter() - t_all
     say(f"controller at gamma = {g_d:.5g}", 1.0)
@@ -376,5 +404,5 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         controller=LPVController.from_grid(plant.rho, _unscaled(ctrl, T_u, T_y), plant.name), backoff_used=b,
         quadratic=bS.constant and bR.constant, constant_R=bR.constant, residuals=ctrl.residuals,
         coupling_margin=float(design.coupling_margin), seconds=seconds, log=log, gamma_lti=lo,
-        lyapunov={"R": R_b, "S": S_b, "M": M, "T": T_x @ T, "basis_R": bR, "basis_S": bS, "rates": rates,
+        lyapunov={"R": R_b, "S": S_b, "M": M, "T": T_x @ T, "basis_R": bR_all, "basis_S": bS_all, "rates": rates,
                   "P_cl": ctrl.P_cl})

@@ -81,6 +81,16 @@ def test_wu_controller_on_a_4x_denser_grid(wu_result):
     assert levels.max() <= 1.5 * wu_result.gamma
 
 
+def test_duplicated_grid_points_are_solved_once():
+    """rho = -pi and pi carry the same plant and basis (sin differs by 2e-16): one set of LMIs for both."""
+    from synthesis.lpv.syn import _distinct_points
+
+    assert _distinct_points(wu1996.plant()) == ([0, 1, 2, 3, 4, 5], [0, 1, 2, 3, 4, 5, 0])
+    assert _distinct_points(wu1996.plant(SMALL_GRID)) == ([0, 1], [0, 1])
+    half = np.linspace(-np.pi, 0.0, 4)  # no period closed: every point distinct
+    assert _distinct_points(wu1996.plant(half))[0] == [0, 1, 2, 3]
+
+
 def test_sanity_relations_of_gamma():
     """gamma >= frozen LTI bound; not decreasing in the rate bound; quadratic >= rate-bounded."""
     rtol = 0.02  # bisection tolerance: the relations below are tested to it

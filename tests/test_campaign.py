@@ -256,7 +256,7 @@ def test_a_worker_killed_mid_campaign_loses_no_case_and_duplicates_none(tmp_path
 
 
 @pytest.mark.slow
-def test_sigint_keeps_every_finished_case_and_the_rerun_prints_the_json(tmp_path):
+def test_sigint_keeps_every_finished_case_and_the_rerun_prints_the_json(tmp_path, dask_cluster, capsys):
     # a CSV profile (0.4 s), a recording per case: what an interrupted campaign must not lose
     (tmp_path / "p.csv").write_text("t_s,F_x_N\n0,1500\n0.2,1800\n0.4,1800\n")
     spec_path = tmp_path / "long.toml"
@@ -280,10 +280,15 @@ def test_sigint_keeps_every_finished_case_and_the_rerun_prints_the_json(tmp_path
 
     with open(out / "table.csv", newline="") as f:
         assert {r["id"] for r in csv.DictReader(f)} == stored  # the table holds what finished
-    # the rerun skips what is stored and runs the rest; its --json is the documented object
-    r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    res = json.loads(r.stdout)
+    # the rerun skips what is stored and runs the rest; its --json is the documented object. It runs in this
+    # process (hil.cli.main, as the console script does) on the module's scheduler and workers, which are up
+    # already: the interrupted run above is the console one, with a LocalCluster of its own
+    from hil.cli import main as beamctl
+
+    rc = beamctl(["campaign", str(spec_path), "--out", str(out), "--scheduler", dask_cluster, "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err[-3000:]
+    res = json.loads(captured.out)
     for key in ("cases", "done", "failed", "skipped", "seconds", "table", "rows", "summary", "figures"):
         assert key in res, key
     assert (res["cases"], res["done"], res["failed"], res["skipped"]) == (16, 16, 0, len(stored))

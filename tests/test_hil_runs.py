@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -42,12 +43,22 @@ def _plant_data(path: Path) -> dict:
 
 
 def test_lockstep_is_reproducible_and_identical_over_transports(tmp_path, controller):
+    def run(name: str, transport: str):
+        return run_one(RunSpec("step", "active", tmp_path / name, transport=transport, controller=controller,
+                               duration_s=SHORT_S))
+
+    # the ipc and tcp runs side by side: each has its own context, sockets, controller loop and emulator
+    # process, so the emulators' start-ups (each compiles its serving loop, ~8 s) overlap; lock-step makes
+    # the plant data independent of timing. The inproc runs come after them, one by one (their emulator
+    # compiles its serving loop in this process, once)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {name: pool.submit(run, name, name) for name in ("ipc", "tcp")}
+        outcomes = {name: f.result() for name, f in futures.items()}
+    for name in ("inproc", "inproc_again"):
+        outcomes[name] = run(name, "inproc")
     runs = {}
-    for name, transport in (("ipc", "ipc"), ("tcp", "tcp"), ("inproc", "inproc"), ("inproc_again", "inproc")):
-        spec = RunSpec("step", "active", tmp_path / name, transport=transport, controller=controller,
-                       duration_s=SHORT_S)
-        o = run_one(spec)
-        assert o.emulator["reason"] == "duration" and o.loop["cycles"] == int(SHORT_S * 5000)
+    for name, o in outcomes.items():
+        assert o.emulator["reason"] == "duration" and o.loop["cycles"] == int(SHORT_S * 5000), name
         runs[name] = _plant_data(o.path)
     ref = runs["ipc"]
     assert ref["t_s"].shape == (int(SHORT_S * 5000),)

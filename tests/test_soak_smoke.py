@@ -1,4 +1,4 @@
-"""The rig soak (``beamctl soak``, benchmarks/rig_soak.py) runs for 30 s and writes sane JSON.
+"""The rig soak (``beamctl soak``, benchmarks/rig_soak.py) runs for 6 s and writes sane JSON.
 
 Asserted: what is stable on a noisy machine (it ran, the daemon stayed active, no false watchdog
 trip, swaps happened, the keys are there, the numbers are sane), never a latency or a miss rate.
@@ -16,7 +16,13 @@ import pytest
 
 from benchmarks.rig_soak import hist_diff, hist_percentiles_us, rss_slope_mib_per_h
 
-#: the 30 s soak takes ~60 s on the 2-core machine (daemon JIT, emulator start, teardown); the bound
+#: the smoke soak's length after activate, s (``--minutes`` SMOKE_SOAK_S / 60): a swap every
+#: SMOKE_SWAP_EVERY_S, a sample every SMOKE_SAMPLE_EVERY_S. The figures below scale with it; the long
+#: soak is the benchmark's own job (docs/benchmarks.md)
+SMOKE_SOAK_S = 6.0
+SMOKE_SWAP_EVERY_S = 2.0  # swaps at 2 and 4 s (>= 2 asserted), 6 s when the loop gets there first
+SMOKE_SAMPLE_EVERY_S = 0.5  # 12-13 samples (>= 10 asserted)
+#: the smoke soak takes ~20 s on the 2-core machine (daemon JIT, emulator start, teardown); the bound
 #: only keeps a hang from stalling the suite
 SOAK_TIMEOUT_S = 300
 #: the smoke run's watchdog, periods of 200 us: 100 ms (as tests/test_daemon_process.py). With the rig
@@ -24,6 +30,9 @@ SOAK_TIMEOUT_S = 300
 #: tripped once in two tries (the emulator's own longest gap was 150 periods): what the real soak is
 #: for, not what a smoke test can assert
 SMOKE_WATCHDOG_PERIODS = 500
+#: loop rate of the rig (5 kHz) and telemetry rate of the daemon (the rig default, 100 Hz)
+LOOP_HZ = 5000.0
+TELEMETRY_HZ = 100.0
 #: keys the report must have (dotted)
 KEYS = ("duration_s", "passed", "failures", "interrupted", "ended_early",
         "loop.cycles", "loop.misses", "loop.miss_rate", "loop.stale",
@@ -68,8 +77,9 @@ def test_rss_slope_is_least_squares():
 @pytest.mark.slow
 def test_soak_smoke(tmp_path):
     out = tmp_path / "soak.json"
-    r = subprocess.run([sys.executable, "-m", "benchmarks.rig_soak", "--minutes", "0.25", "--swap-every-s", "5",
-                        "--sample-every-s", "1", "--watchdog-periods", str(SMOKE_WATCHDOG_PERIODS), "--json", str(out),
+    r = subprocess.run([sys.executable, "-m", "benchmarks.rig_soak", "--minutes", str(SMOKE_SOAK_S / 60.0),
+                        "--swap-every-s", str(SMOKE_SWAP_EVERY_S), "--sample-every-s", str(SMOKE_SAMPLE_EVERY_S),
+                        "--watchdog-periods", str(SMOKE_WATCHDOG_PERIODS), "--json", str(out),
                         "--out", str(tmp_path / "run"), "--no-progress"],
                        capture_output=True, text=True, timeout=SOAK_TIMEOUT_S)
     assert out.exists(), r.stdout + r.stderr
@@ -78,11 +88,13 @@ def test_soak_smoke(tmp_path):
         _get(res, k)  # KeyError names the missing key
     assert r.returncode == 0 and res["passed"], (res["failures"], r.stdout, r.stderr)
     assert res["daemon"]["state_end"] == "active" and res["watchdog"]["false_trips"] == 0
-    assert 12.0 <= res["duration_s"] <= 25.0
-    # 5 kHz for ~15 s; generous: a loaded machine delays frames, it does not lose a third of them
-    assert res["loop"]["cycles"] > 50_000 and res["loop"]["dropped"] == 0
+    # the soak's length, to 20 % below (the samples' scheduling) and 10 s above (a slow last sample)
+    assert 0.8 * SMOKE_SOAK_S <= res["duration_s"] <= SMOKE_SOAK_S + 10.0
+    # 5 kHz for the soak; generous: a loaded machine delays frames, it does not lose a third of them
+    assert res["loop"]["cycles"] > 2 / 3 * LOOP_HZ * SMOKE_SOAK_S and res["loop"]["dropped"] == 0
     assert res["swaps"]["done"] >= 2 and res["swaps"]["failed"] == 0 and res["swaps"]["all_bumpless"]
     assert 0 < res["latency"]["p50_us"] <= res["latency"]["p99_us"] <= res["latency"]["p999_us"]
     assert res["memory"]["first_rss_mib"] > 10 and len(res["samples"]) >= 10
     assert res["emulator"]["done"]["reason"] == "stopped"
-    assert res["telemetry"]["live_subscriber"]["telemetry_frames"] > 500  # ~100 Hz beside the stalled one
+    # ~100 Hz beside the stalled one; like the loop's cycles, a third may be late, not more
+    assert res["telemetry"]["live_subscriber"]["telemetry_frames"] > TELEMETRY_HZ * SMOKE_SOAK_S / 3

@@ -60,6 +60,45 @@ FULL = pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
 GAMMA_REPRO_RTOL = 0.02
 
 
+def _openblas_libraries() -> list[tuple]:
+    """``(set_num_threads, get_num_threads)`` of each OpenBLAS loaded in this process: numpy, scipy and
+    slycot each bring their own, with its own thread pool (found in /proc/self/maps)."""
+    import ctypes
+    import re
+
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:  # not Linux: the libraries keep their threads
+        return []
+    paths = set(re.findall(r"(/\S*openblas\S*\.so[.\d]*)$", maps, flags=re.M))
+    libs = []
+    for path in sorted(paths):
+        lib = ctypes.CDLL(path)
+        for suffix in ("scipy_openblas_{}_num_threads64_", "scipy_openblas_{}_num_threads", "openblas_{}_num_threads"):
+            if hasattr(lib, suffix.format("set")) and hasattr(lib, suffix.format("get")):
+                libs.append((getattr(lib, suffix.format("set")), getattr(lib, suffix.format("get"))))
+                break
+    return libs
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_blas_thread():
+    """One BLAS thread while this module runs (as every process the suite starts: hil.experiments.
+    SINGLE_THREAD_BLAS), the previous counts restored after. slycot's hinfsyn (the LTI vertex bounds) took
+    8-10 s with OpenBLAS's own threads and 3-3.4 s with one on the 2-core machine beside one busy core
+    (17-19 s against 4-5 s under the suite's load), measured; the results are the same computation's."""
+    import importlib
+
+    importlib.import_module("slycot")  # its OpenBLAS, loaded at control.hinfsyn's first call otherwise
+    libs = _openblas_libraries()
+    before = [get() for _, get in libs]
+    for set_threads, _ in libs:
+        set_threads(1)
+    yield
+    for (set_threads, _), n in zip(libs, before):
+        set_threads(n)
+
+
 @pytest.fixture(scope="module")
 def design() -> DesignParams:
     return DesignParams()
@@ -266,8 +305,9 @@ def test_polytopic_gamma_is_never_below_the_vertex_gammas(quadratic_design, resu
     gp = build_generalized_plant(quadratic_design, 1)
     # hinfsyn in verify's balanced, scaled coordinates (the same gammas: state transformations, time and
     # measurement scaling leave them unchanged): 7.7 s against ~150 s in the design coordinates (slycot's
-    # gamma iteration on the worse-conditioned realisation), and cached for the verify tests
-    vertex_gammas = list(lti_vertex_gammas(quadratic_design, gp.F_x_min, gp.F_x_max))
+    # gamma iteration on the worse-conditioned realisation), and cached for the verify tests (the arguments
+    # as verify_artifact passes them: functools.lru_cache keys on the argument list, omega_0 included)
+    vertex_gammas = list(lti_vertex_gammas(quadratic_design, gp.F_x_min, gp.F_x_max, SynthesisOptions().omega_0))
     assert result.gamma_infeasible >= max(vertex_gammas) * (1 - GAMMA_REL_TOL) or \
         result.gamma_bisection >= max(vertex_gammas)
     assert result.gamma_bisection >= max(vertex_gammas)

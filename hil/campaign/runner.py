@@ -86,7 +86,7 @@ def _client(scheduler: str | None, workers: int | None):
             raise ConnectionError(f"--scheduler {scheduler!r}: expected a reachable Dask scheduler "
                                   f"(tcp://HOST:PORT), could not connect within {CONNECT_TIMEOUT_S:g} s: {exc}") from None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(  # noqa: the caller closes itn_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",  # closed by the caller
                            silence_logs=logging.ERROR, env=SINGLE_THREAD_BLAS)
     return Client(cluster), cluster, f"LocalCluster({n} workers)"
 

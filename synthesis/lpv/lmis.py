@@ -326,10 +326,12 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         N = (np.eye(n) - X @ Y) @ MinvT
         use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
         # the smallest controller lies on the LMIs' boundary: an inaccurate solve can miss the margin by about
-        # its own size there (+1.5e-6 at one point of the Wu et al. example at back-off 1.02, measured), so a
-        # point that fails the check is solved again with a ten times larger margin, then with the loose gap
-        # of the beam's reconstruction (which, tried first, missed the check at another point: +1.0e-5)
-        for margin, gap in ((solver.eps, None), (10 * solver.eps, None), (solver.eps, RECONSTRUCTION_GAP_TOL)):
+        # its own size there (+1.5e-6 at one point of the Wu et al. example at back-off 1.02; at another point
+        # +1.4e-5, then +1.6e-6 with a ten times larger margin; measured), so a point that fails the check is
+        # solved again with margins 10 and 100 times larger, then with the loose gap of the beam's
+        # reconstruction (which, tried first, missed the check at another point: +1.0e-5)
+        for margin, gap in ((solver.eps, None), (10 * solver.eps, None), (100 * solver.eps, None),
+                            (solver.eps, RECONSTRUCTION_GAP_TOL)):
             hv, status, worst, dt = _reconstruct_point(v, X, Y, M, N, gamma, dX, dY, use_rates, margin, solver, gap)
             t_all += dt
             if hv is not None and worst < 0:

@@ -60,8 +60,9 @@ def test_wu_controller_on_a_4x_denser_grid(wu_result):
     """controller_on: the design's R(rho), S(rho) on 25 points; each frozen loop within its certified level.
 
     Between the design's grid points the gridded LMIs need not hold at gamma itself: the level per point
-    is the first of 1, 1.05, 1.1, 1.25, ... x gamma that admits a controller (measured: up to 1.25 x).
-    Interpolating the 7 grid controllers' matrices instead left 15 of the 18 points in between unstable.
+    is the first of 1, 1.05, 1.1, 1.25, ... x gamma that admits a controller (measured: up to 1.050 x on
+    all 25 points, reached in the first two intervals). Interpolating the 7 grid controllers' matrices
+    instead left all 18 points in between unstable.
     """
     dense = np.linspace(-np.pi, np.pi, 4 * (len(wu1996.GRID) - 1) + 1)
     if not FULL:  # CI: the first two intervals of the design grid (9 of the 25 points, ~10 s instead of ~27 s)
@@ -78,7 +79,7 @@ def test_wu_controller_on_a_4x_denser_grid(wu_result):
     np.testing.assert_allclose(levels[::4], wu_result.gamma)  # the design's own grid points at gamma
     print(f"{len(dense)} points: largest frozen norm {worst:.4f}, levels {levels.min():.4f}..{levels.max():.4f} "
           f"(gamma {wu_result.gamma:.4f})")
-    assert levels.max() <= 1.5 * wu_result.gamma
+    assert levels.max() <= 1.1 * wu_result.gamma
 
 
 def test_duplicated_grid_points_are_solved_once():

@@ -431,7 +431,7 @@ def test_shipped_default_artifact_records_the_default_synthesis():
 
 
 @pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
-                    reason="the default synthesis takes ~3 min; set BEAMCTL_FULL_TESTS=1")
+                    reason="the default synthesis takes ~1.5 min; set BEAMCTL_FULL_TESTS=1")
 def test_shipped_default_artifact_is_reproduced_by_synthesize(design):
     res = synthesize(design)
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)

@@ -612,7 +612,6 @@ def emulator_main(args: argparse.Namespace) -> int:
         print("beamctl emulator: warning: --max-frame-age 0 switches the plant-side fail-safe off: a controller "
               "that stops answering leaves its last u applied (docs/protocol.md requires the fail-safe of every "
               "plant)", file=sys.stderr, flush=True)
-    warm_up(emu)  # the first frame must not wait for numba
     ctx = zmq.Context()
     if args.mode == "realtime":
         from rt_core.rt_hygiene import set_context_thread_priority
@@ -631,6 +630,9 @@ def emulator_main(args: argparse.Namespace) -> int:
             raise CLIError(f"--bind {args.bind!r}: cannot bind ({exc.strerror}); expected an endpoint of this "
                            f"machine, e.g. ipc:///tmp/beamctl-plant, tcp://127.0.0.1:5555 or tcp://*:5555") from None
         endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        # after the bind, so that a bad endpoint is refused at once instead of after ~10 s of compiling; before
+        # "ready", which is what the controller waits for: the first frame must not wait for numba
+        warm_up(emu)
         _emit({"event": "ready", "endpoint": endpoint, "calibration": emu.calibration.to_dict(),
                "rk4_substeps": emu.model.substeps(), "max_frame_age_periods": args.max_frame_age})
         try:

@@ -275,9 +275,17 @@ def test_a_frozen_sensor_ends_in_0V_a_fault_and_a_counted_cause(rig, freeze):
     assert c("status")["state"] == "inactive"
     before = c("status")["counters"]["sensor_faults"]
     stale0 = c("status")["counters"]["stale"]
-    p = _plant(rig, f"freeze_{freeze}", duration_s=2.0, y_amp_V=0.05, freeze=freeze, freeze_after_s=1.0)
-    _wait_cycles(c, c("status")["counters"]["cycles"] + 500)
+    # the freeze 2 s into the plant's run, activation well before it: on a slow day activation came only at
+    # 1.07 s, after a freeze at 1 s, and the flag of the inactive (0 V) loop was then not the active one's
+    # (measured); the check below says so instead of failing on the 0 V rule
+    freeze_after_s = 2.0
+    cycles0 = c("status")["counters"]["cycles"]
+    p = _plant(rig, f"freeze_{freeze}", duration_s=freeze_after_s + 1.0, y_amp_V=0.05, freeze=freeze,
+               freeze_after_s=freeze_after_s)
+    _wait_cycles(c, cycles0 + 500)
     assert (r_ := activate_when_streaming(c))["ok"], r_
+    served = c("status")["counters"]["cycles"] - cycles0
+    assert served < 0.9 * freeze_after_s * 5000, f"activated only after {served} frames, at the freeze: too slow"
     res = p.result()
     s = c("status")
     assert s["state"] == "error" and s["fault"]["fault"] == "sensor", s
@@ -287,10 +295,10 @@ def test_a_frozen_sensor_ends_in_0V_a_fault_and_a_counted_cause(rig, freeze):
     assert flagged.size >= 1
     k0 = int(flagged[0])
     seq = res["seq"]
-    # flagged once the input has repeated DEFAULT_STUCK_SAMPLES times after the freeze at seq 5000; frames
+    # flagged once the input has repeated DEFAULT_STUCK_SAMPLES times after the freeze (seq 10000); frames
     # answered as stale (0 V, not stepped) do not count as repeats, so the flag may come that much later
     stale = s["counters"]["stale"] - stale0
-    k_freeze = round(1.0 * 5000) + DEFAULT_STUCK_SAMPLES - 1
+    k_freeze = round(freeze_after_s * 5000) + DEFAULT_STUCK_SAMPLES - 1
     assert k_freeze <= seq[k0] <= k_freeze + 1 + stale, (seq[k0], stale)
     assert np.all(np.abs(res["u"][:k0]) <= 2.5 + 1e-12)  # bounded by the limit before
     assert np.all(res["u"][k0 + 1:] == 0.0) and len(res["u"]) > k0 + 100  # and 0 V from the next frame on

@@ -336,25 +336,20 @@ def daemon_loop(sock, mats, lims, x, work, zmats, zlims, zx, zwork, y, u, raw_rx
                 ctl[_WD_ARMED] = 0
                 if ctl[_FAULT] == 0:
                     ctl[_FAULT] = _F_CTRL
-            elif st & (_ST_STUCK if ctl[_FX_FIXED] == 0 else _ST_Y_STUCK):  # a fixed F_x is constant on purpose
-                ctl[_ACTIVE] = 0  # the plausibility rule: a frozen sensor, 0 V from the next frame on
-                ctl[_WD_ARMED] = 0
-                ctl[_SENSOR_FAULTS] += 1
-                if ctl[_FAULT] == 0:
-                    ctl[_FAULT] = _F_SENSOR
         else:
             row_flags |= ROW_FLAG_ZERO_OUTPUT
             ctl[_ZERO] += 1
-            if ctl[_ACTIVE] != 0 and st & (_ST_STUCK if ctl[_FX_FIXED] == 0 else _ST_Y_STUCK):
-                # a frozen sensor seen on a frame answered with 0 V while the lifecycle is active (a stale or
-                # implausible frame): latched all the same. Otherwise the stepped frames after it kept their
-                # outputs until the controller's own count of repeats got there (measured on a loaded machine:
-                # 5707 stale frames of 15000, non-zero outputs 5 frames after the first flag)
-                ctl[_ACTIVE] = 0
-                ctl[_WD_ARMED] = 0
-                ctl[_SENSOR_FAULTS] += 1
-                if ctl[_FAULT] == 0:
-                    ctl[_FAULT] = _F_SENSOR
+        # the plausibility rule: a frozen sensor while the lifecycle is active, 0 V from the next frame on. Also
+        # when this frame was answered with 0 V (stale or implausible: the zero path counts the repeats too);
+        # otherwise the stepped frames after it kept their outputs until the controller's own count got there
+        # (measured on a loaded machine: 5707 stale frames of 15000, non-zero outputs 5 frames after the flag).
+        # A fixed F_x is constant on purpose.
+        if ctl[_ACTIVE] != 0 and st & (_ST_STUCK if ctl[_FX_FIXED] == 0 else _ST_Y_STUCK):
+            ctl[_ACTIVE] = 0
+            ctl[_WD_ARMED] = 0
+            ctl[_SENSOR_FAULTS] += 1
+            if ctl[_FAULT] == 0:
+                ctl[_FAULT] = _F_SENSOR
         if st & _ST_SAT:
             row_flags |= ROW_FLAG_SATURATED
         # overrun policy: runs of consecutive misses after the grace

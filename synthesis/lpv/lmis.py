@@ -43,7 +43,8 @@ import scipy.linalg
 
 from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one for both
 from synthesis.genplant import Vertex
-from synthesis.lmi import _ACCEPTED, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed, _null_bases, _sgc_lmi, _sym
+from synthesis.lmi import (_ACCEPTED, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed,
+                           _null_bases, _sgc_lmi, _sym)
 
 __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
            "analysis_lmi", "analysis_residual", "AnalysisSolution"]

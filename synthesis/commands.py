@@ -309,6 +309,9 @@ def _add_lpvsyn(sub: argparse._SubParsersAction) -> None:
                    help="design level B x gamma_min (>= 1; default 1.02, then 1.1 and 1.5 if the controller fails)")
     p.add_argument("--constant-R", action="store_true",
                    help="keep R constant: a controller that does not depend on the parameter's rate")
+    p.add_argument("--confirm-min", action="store_true",
+                   help="one more solve at gamma_min / 1.01 when the minimiser's answer is inaccurate (a check, "
+                        "not needed for the controller's certified level)")
     p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel")
     p.add_argument("--out", metavar="K.npz", help="write the controller file (docs/lpv.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object (gamma, status, seconds, n_states, ...)")
@@ -330,7 +333,7 @@ def _cmd_lpvsyn(args: argparse.Namespace) -> int:
     kw = {} if args.backoff is None else {"backoff": args.backoff, "backoff_retry": ()}
     try:
         res = lpvsyn(plant, quadratic=args.quadratic, constant_R=args.constant_R, solver=args.solver,
-                     progress=_progress_printer(not args.json), **kw)
+                     confirm_minimum=args.confirm_min, progress=_progress_printer(not args.json), **kw)
     except (SynthesisError, LPVError) as exc:
         if args.json:
             print_json({"plant": args.plant, "gamma": None, "status": "failed", "error": str(exc)})

@@ -486,25 +486,26 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
         raise SynthesisError("rate-bounded synthesis failed: " + "; ".join(failures))
     seconds["design_lmi"] = time.perf_counter() - t0
     say(f"design level gamma = {gamma_d:.4g} (|dF_x/dt| <= {options.load_rate_N_per_s:g} N/s)", 0.9)
-    lams = ctrl.grid
+    lams = np.linspace(0.0, 1.0, grid)
     knots = [float(gp.F_x_min + lam * (gp.F_x_max - gp.F_x_min)) for lam in lams]
     knots[0], knots[-1] = float(gp.F_x_min), float(gp.F_x_max)  # exact ends: the artifact checks them
     ctrls = []
-    for lam, res in zip(lams, ctrl.residuals):
-        A_K, B_K, C_K, D_K = ctrl.at(lam)
-        kc = VertexController(A=A_K, B=B_K, C=C_K, D=D_K, status=ctrl.status, norm_A=float(np.linalg.norm(A_K, 2)),
+    for i, res in enumerate(ctrl.residuals):
+        A_K, B_K, C_K, D_K = ctrl.A[i], ctrl.B[i], ctrl.C[i], ctrl.D[i]
+        kc = VertexController(A=A_K, B=B_K, C=C_K, D=D_K, status=ctrl.statuses[i], norm_A=float(np.linalg.norm(A_K, 2)),
                               residual=res, seconds=ctrl.seconds / len(lams), objective="frobenius")
         ctrls.append(_to_physical(kc, options.omega_0, coords["y_scale"]))
     seconds["reconstruction"] = ctrl.seconds
-    k = ctrl.Y.shape[0]
-    X_cl = [_closed_loop_lyapunov(ctrl.X(lam), ctrl.Y, M, ctrl.N(lam)) for lam in (0.0, 1.0)]
-    conds = [float(np.linalg.cond(np.eye(k) - ctrl.X(lam) @ ctrl.Y)) for lam in lams]
-    sig = np.sqrt(np.clip(np.linalg.eigvals(ctrl.X(0.5) @ ctrl.Y).real, 0, None))
+    k = final.R.shape[0]
+    X_cl = [ctrl.P_cl[0], ctrl.P_cl[-1]]  # the closed-loop Lyapunov matrix at lam = 0 and 1 (affine in lam)
+    X_of = lambda lam: final.S0 + lam * final.S1  # noqa: E731
+    conds = [float(np.linalg.cond(np.eye(k) - X_of(lam) @ final.R)) for lam in lams]
+    sig = np.sqrt(np.clip(np.linalg.eigvals(X_of(0.5) @ final.R).real, 0, None))
     seconds["total"] = time.perf_counter() - t_all
     say("scheduled controllers reconstructed", 1.0)
     return SynthesisResult(
         gamma=gamma_d, gamma_bisection=hi, gamma_infeasible=lo, solver=options.solver,
-        status="optimal" if ctrl.status == "optimal" and final.status == "optimal" else "verified_inaccurate",
+        status="optimal" if set(ctrl.statuses) == {"optimal"} and final.status == "optimal" else "verified_inaccurate",
         n_channels=n_channels, F_x_min=gp.F_x_min, F_x_max=gp.F_x_max, controllers=ctrls,
         plant_order=gp.order, design_order=k, hankel_singular_values=[float(h) for h in coords["hsv"]],
         cond_I_minus_XY=max(conds), sigma_RS=(float(sig.min()), float(sig.max())),

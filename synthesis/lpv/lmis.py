@@ -43,6 +43,7 @@ import scipy.linalg
 
 from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one for both
 from synthesis.genplant import Vertex
+from synthesis.small_sdp import min_norm_lmi
 from synthesis.lmi import (_ACCEPTED, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed,
                            _null_bases, _sgc_lmi, _sym)
 
@@ -321,19 +322,18 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
     A_l, B_l, C_l, D_l, A_r, res_l, st_l, P_l = [], [], [], [], [], [], [], []
     t_all = 0.0
     MinvT = np.linalg.inv(M.T)
+    x0 = None
     for i, v in enumerate(parts):
         X, Y = bS.at(S_k, i), bR.at(R_k, i)
         dX, dY = bS.rate_at(S_k, i), bR.rate_at(R_k, i)
         N = (np.eye(n) - X @ Y) @ MinvT
         use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
-        # the smallest controller lies on the LMIs' boundary: an inaccurate solve can miss the margin by about
-        # its own size there (+1.5e-6 at one point of the Wu et al. example at back-off 1.02; at another point
-        # +1.4e-5, then +1.6e-6 with a ten times larger margin; measured), so a point that fails the check is
-        # solved again with margins 10 and 100 times larger, then with the loose gap of the beam's
-        # reconstruction (which, tried first, missed the check at another point: +1.0e-5)
-        for margin, gap in ((solver.eps, None), (10 * solver.eps, None), (100 * solver.eps, None),
-                            (solver.eps, RECONSTRUCTION_GAP_TOL)):
-            hv, status, worst, dt = _reconstruct_point(v, X, Y, M, N, gamma, dX, dY, use_rates, margin, solver, gap)
+        # the barrier method returns points that hold with the margin by construction (a Cholesky test); if it
+        # finds none, smaller margins (the synthesis LMIs guarantee some margin, not this one); each point
+        # starts from the previous point's solution, usually feasible there already (no phase I)
+        for margin in (solver.eps, solver.eps / 10, solver.eps / 100):
+            hv, status, worst, dt = _reconstruct_point(v, X, Y, M, N, gamma, dX, dY, use_rates, margin, solver,
+                                                       RECONSTRUCTION_GAP_TOL, x0)
             t_all += dt
             if hv is not None and worst < 0:
                 break
@@ -342,6 +342,7 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         if not worst < 0:
             raise RuntimeError(f"controller reconstruction at grid point {i}: the BRL does not hold a posteriori "
                                f"(largest eigenvalue {worst:.3g}, solver status {status!r})")
+        x0 = np.concatenate([h.ravel() for h in hv])
         AK, BK, CK, DK = _controller_from_hats(v, X, Y, M, N, *hv)
         # A^ = A^_var + nu S dR/drho (the -S dR/dt of the Lyapunov term moved into the variable)
         AK_rate = np.linalg.inv(N) @ (X @ dY) @ MinvT if not _is_zero(dY) else np.zeros((n, n))
@@ -353,29 +354,39 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
 
 
 def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, margin: float,
-                       solver: SolverChoice, gap_tol: float | None = None):
-    """One grid point of :func:`reconstruct`: (SGC values or None, status, largest BRL eigenvalue, seconds)."""
+                       solver: SolverChoice, gap_tol: float, x0=None):
+    """One grid point of :func:`reconstruct`: (SGC values or None, status, largest BRL eigenvalue, seconds).
+
+    Solved by :func:`synthesis.small_sdp.min_norm_lmi`, a dense barrier method (Clarabel took 0.8 s per Wu
+    et al. grid point, ~30 ms per iteration on its sparse KKT system; measured), whatever ``solver.name``
+    is; ``x0``: a starting point (the SGC variables, flattened). The returned point is judged by the
+    eigenvalue check.
+    """
     n, p2, m2 = v.n, v.C2.shape[0], v.B2.shape[1]
-    hats = (cp.Variable((n, n)), cp.Variable((n, p2)), cp.Variable((m2, n)), cp.Variable((m2, p2)))
-    cons = []
-    for nu in use_rates:
-        L = _sym(_sgc_with_rates(v, X, Y, gamma, hats, dX, dY, nu, cp))
-        cons.append(L << -margin * np.eye(L.shape[0]))
+    shapes = ((n, n), (n, p2), (m2, n), (m2, p2))
+    cuts = np.cumsum([a * b for a, b in shapes])[:-1]
+
+    def hats_of(h):
+        return tuple(part.reshape(sh) for part, sh in zip(np.split(h, cuts), shapes))
+
+    def lmis(h):
+        hv = hats_of(h)
+        return [_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np)) for nu in use_rates]
+
     # the smallest controller [A_K B_K; C_K D_K] (Frobenius): strictly convex in the SGC variables, so the
     # solution is unique and moves continuously with the data from one grid point to the next (M constant,
     # N(rho) smooth), which is what makes interpolating the matrices between grid points meaningful;
     # minimising ||A_K|| alone left B_K, C_K free to jump (an unstable interpolated loop on the Wu et al.
     # example, measured)
-    K_all = cp.bmat(list(map(list, _pairs(_controller_from_hats(v, X, Y, M, N, *hats)))))
-    t0 = time.perf_counter()
-    status = solver.solve(cp.Problem(cp.Minimize(cp.norm(K_all, "fro")), cons), objective_tol=gap_tol)
-    dt = time.perf_counter() - t0
-    if status not in _ACCEPTED or hats[0].value is None:
-        return None, status, float("nan"), dt
-    hv = tuple(h.value for h in hats)
-    worst = max(float(np.linalg.eigvalsh(_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np))).max())
-                for nu in use_rates)
-    return hv, status, worst, dt
+    def controller(h):
+        return np.block(list(map(list, _pairs(_controller_from_hats(v, X, Y, M, N, *hats_of(h))))))
+
+    n_vars = int(sum(a * b for a, b in shapes))
+    out = min_norm_lmi(lmis, controller, n_vars, margin=margin, gap_tol=gap_tol, x0=x0)
+    if out.h is None:
+        return None, out.status, float("nan"), out.seconds
+    worst = max(float(np.linalg.eigvalsh(L).max()) for L in lmis(out.h))
+    return hats_of(out.h), out.status, worst, out.seconds
 
 
 def _pairs(k: tuple) -> tuple:

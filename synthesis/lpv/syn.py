@@ -198,10 +198,13 @@ def _feasible(parts, bR, bS, rates, g, beta_max, choice, log):
     return sol
 
 
-def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds, points=None):
+def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds, points=None,
+               confirm=False):
     """(gamma_min, its solution, the LTI bound): a lower bound from the frozen LTI problems, an upper one
-    from one minimising solve, then the fixed-level problem between them (:func:`synthesis.bisection.
-    smallest_level`): a certified minimum is confirmed by one check at level / (1 + gamma_rtol)."""
+    from one minimising solve. Its level is taken when the eigenvalue check certifies it; with
+    ``confirm`` (or when the solve was not accepted) the fixed-level problem runs between the bounds
+    (:func:`synthesis.bisection.smallest_level`): a certified minimum is confirmed by one check at
+    level / (1 + gamma_rtol)."""
     t0 = time.perf_counter()
     lo = lti_lower_bound(plant, points)
     seconds["lti_bound"] = time.perf_counter() - t0
@@ -209,7 +212,7 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
     first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
     log.append({"stage": "min_gamma", "gamma": first.gamma, "status": first.status, "feasible": first.feasible,
                 "seconds": first.seconds, "build_seconds": first.build_seconds})
-    if first.feasible and first.status == "optimal":
+    if first.feasible and (first.status == "optimal" or not confirm):
         return first.gamma, first, lo
     start = first.gamma if math.isfinite(first.gamma) and first.gamma > lo else max(2 * lo, 1.0)
     try:
@@ -221,7 +224,8 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
 
 
 def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "clarabel",
-              eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01) -> tuple[float, float]:
+              eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01,
+              confirm_minimum: bool = False) -> tuple[float, float]:
     """(gamma_min, frozen LTI bound) of :func:`lpvsyn`'s first stage, without the controller."""
     keep, _ = _distinct_points(plant)
     parts, _, _ = _normalised(plant.partitions())
@@ -230,7 +234,7 @@ def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = 
     bR, bS = (b.take(keep) for b in bases_of(plant, quadratic, constant_R))
     rates = (0.0,) if bS.constant and bR.constant else plant.rates
     g, _, lo = _min_gamma(parts, bR, bS, rates, plant, SolverChoice(solver, eps, robust_kkt=True), beta_max,
-                          gamma_rtol, lambda m, f: None, [], {}, keep)
+                          gamma_rtol, lambda m, f: None, [], {}, keep, confirm_minimum)
     return g, lo
 
 
@@ -305,7 +309,7 @@ def bases_of(plant: GriddedLPV, quadratic: bool, constant_R: bool) -> tuple[Basi
 
 def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAULT_BACKOFF,
            backoff_retry: tuple[float, ...] = (1.1, 1.5), constant_R: bool = False, solver: str = "clarabel",
-           eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01,
+           eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01, confirm_minimum: bool = False,
            progress: Callable[[str, float], None] | None = None) -> LPVSynResult:
     """Rate-bounded (default) or quadratic (``quadratic=True``) H-inf synthesis on the plant's grid.
 
@@ -329,6 +333,12 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         Bound on R and S (X, Y in LPVTools, which bounds them by 1e6 too).
     gamma_rtol
         Relative tolerance of the fallback bisection, when the minimising solve is not accepted.
+    confirm_minimum
+        Also when the minimising solve is accepted but not "optimal" (Clarabel's "AlmostSolved"), check
+        the level gamma_min / (1 + gamma_rtol) and bisect on if it is feasible. Default False: the
+        certified minimiser's level is gamma_min. On the Wu et al. example that check took 3.9 s and
+        ended in "error" (measured), which confirms nothing; the controller's level (the back-off) is
+        certified either way.
 
     Raises
     ------
@@ -356,7 +366,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
     # 1. the smallest level
     t0 = time.perf_counter()
     g_min, best, lo = _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, log, seconds,
-                                 keep)
+                                 keep, confirm_minimum)
     seconds["min_gamma"] = time.perf_counter() - t0
     say(f"gamma_min = {g_min:.5g}", 0.5)
 

@@ -1,0 +1,256 @@
+"""Small dense LMI problems without a modelling layer: the smallest ||f(h)|| subject to L_j(h) <= -margin I.
+
+The controller reconstructions are one such problem per grid point: a few hundred SGC variables,
+two LMI blocks of 25-40 rows. Through cvxpy and Clarabel, a Wu et al. grid point took 0.9 s, and the
+time was Clarabel's: ~30 ms per iteration on its sparse KKT system, which carries the dense PSD
+scalings of both blocks (measured). Here the problem is given the way the LMI code already has it,
+as numpy functions of the variable vector ``h`` that are affine in it; their coefficients are read
+off by evaluating them at 0 and at the unit vectors (exact for affine functions), and a primal-dual
+interior-point method (:func:`_pd_solve`: HKM direction, Mehrotra predictor-corrector, infeasible
+start) works on the dense n x n Schur complement, a few milliseconds per iteration at n = 100:
+
+    minimise ||f0 + F h||^2   subject to   -L_j(h) - margin I >= 0, every j
+
+:func:`min_norm_lmi_clarabel` is the same problem through Clarabel (a second-order cone for the
+norm), kept as the tests' cross-check. Nothing a solver returns is trusted: the caller re-checks the
+LMIs by eigenvalues at the returned ``h``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+__all__ = ["affine_coefficients", "svec", "min_norm_lmi", "min_norm_lmi_clarabel", "SmallSDPResult"]
+
+#: Clarabel's status -> the cvxpy names the rest of the package uses
+_STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+           "AlmostPrimalInfeasible": "infeasible_inaccurate", "DualInfeasible": "unbounded",
+           "MaxIterations": "user_limit", "MaxTime": "user_limit"}
+
+
+def affine_coefficients(f: Callable[[NDArray], NDArray], n_vars: int) -> tuple[NDArray, NDArray]:
+    """(f(0), F) with f(h) = f(0) + F h for an affine ``f`` of a vector of ``n_vars`` (F: (size, n_vars)).
+
+    ``f`` returns an array of any shape; it is flattened (C order)."""
+    f0 = np.asarray(f(np.zeros(n_vars)), dtype=float).ravel()
+    F = np.empty((f0.size, n_vars))
+    e = np.zeros(n_vars)
+    for j in range(n_vars):
+        e[j] = 1.0
+        F[:, j] = np.asarray(f(e), dtype=float).ravel() - f0
+        e[j] = 0.0
+    return f0, F
+
+
+def _svec_index(n: int) -> tuple[NDArray, NDArray, NDArray]:
+    """(row, column, scale) of Clarabel's svec entries of an n x n symmetric matrix."""
+    rows, cols = np.triu_indices(n)                 # row-major upper triangle ...
+    order = np.lexsort((rows, cols))                # ... reordered column by column
+    rows, cols = rows[order], cols[order]
+    scale = np.where(rows == cols, 1.0, np.sqrt(2.0))
+    return rows, cols, scale
+
+
+def svec(S: NDArray) -> NDArray:
+    """Clarabel's vectorisation of a symmetric matrix (upper triangle by columns, off-diagonals x sqrt 2)."""
+    r, c, s = _svec_index(S.shape[0])
+    return S[r, c] * s
+
+
+@dataclass(frozen=True)
+class SmallSDPResult:
+    h: NDArray | None       # the solver's last iterate (None if it has none)
+    status: str             # cvxpy-style name; "error" for a numerical stop
+    seconds: float          # setup and solve
+    iterations: int
+
+
+def _affine_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int) -> list[tuple[NDArray, NDArray]]:
+    """[(L0, L_lin)] per LMI block: L(h) = L0 + sum_i h_i L_lin[i] (L_lin: (n_vars, m, m), symmetrised)."""
+    sizes = [L.shape[0] for L in lmis(np.zeros(n_vars))]
+    L0, LF = affine_coefficients(lambda h: np.concatenate([L.ravel() for L in lmis(h)]), n_vars)
+    out, at = [], 0
+    for m in sizes:
+        c0 = L0[at:at + m * m].reshape(m, m)
+        lin = LF[at:at + m * m].T.reshape(n_vars, m, m)
+        out.append(((c0 + c0.T) / 2, (lin + lin.transpose(0, 2, 1)) / 2))
+        at += m * m
+    return out
+
+
+def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol):
+    """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector, infeasible start) for
+
+        minimise 1/2 x' Q x + c' x + const   subject to   S_j = S0_j + sum_i x_i A_j[i]  positive definite, every j
+
+    The Newton system is the n x n Schur complement Q + sum_j G_j G_j' with G_j[i] = R_j' A_j[i] L_j
+    (S_j^-1 = R_j R_j', Z_j = L_j L_j'), formed with two large matrix products per block and solved by
+    a Jacobi-scaled Cholesky: for a few hundred variables that is milliseconds, where a sparse conic
+    solver's KKT system with the dense PSD scalings takes tens. Returns (x, status, iterations); x is
+    accepted only where every S0_j + A_j(x) passes a Cholesky test.
+    """
+    n = x.size
+    nu = sum(S0.shape[0] for S0, _ in blocks)
+
+    def F(xv):
+        return [S0 + np.tensordot(xv, A, axes=1) for S0, A in blocks]
+
+    def Fadj(Zs):  # A*(Z)_i = sum_j <A_j[i], Z_j>
+        return sum(A.reshape(n, -1) @ Z.ravel() for (_, A), Z in zip(blocks, Zs))
+
+    def sym(M):
+        return (M + M.T) / 2
+
+    def max_step(P, D):
+        """Largest a in (0, 1] with P + a D positive semidefinite (P positive definite)."""
+        C = np.linalg.cholesky(P)
+        Ci = np.linalg.inv(C)
+        lam = float(np.linalg.eigvalsh(sym(Ci @ D @ Ci.T)).min())
+        return 1.0 if lam >= -1.0 else -1.0 / lam
+
+    Fx = F(x)
+    scale = 1.0 + max(float(np.abs(S).max()) for S in Fx)
+    Ss = []
+    for S in Fx:
+        lam = float(np.linalg.eigvalsh(S).min())
+        Ss.append(S + max(0.0, 0.1 * scale - lam) * np.eye(S.shape[0]) if lam < 0.1 * scale else S.copy())
+    Zs = [np.eye(S.shape[0]) for S in Ss]
+    obj_scale = 1.0 + float(np.abs(c).max()) + float(np.abs(Q).max())
+    a = 1.0
+    for it in range(1, max_iter + 1):
+        Fx = F(x)
+        r_p = [S - Fv for S, Fv in zip(Ss, Fx)]                   # S - F(x)
+        r_d = Q @ x + c - Fadj(Zs)
+        mu = sum(float(np.vdot(S, Z)) for S, Z in zip(Ss, Zs)) / nu
+        # converged: F(x) itself positive definite, small residuals, small gap
+        p_inf = max(float(np.abs(r).max()) for r in r_p) / scale
+        d_inf = float(np.abs(r_d).max()) / obj_scale
+        if p_inf <= feas_tol and d_inf <= 1e3 * feas_tol and nu * mu <= gap_tol * max(1e-12, abs(
+                0.5 * x @ Q @ x + c @ x + const)):
+            return x, "optimal", it
+        if it > 1 and a < 1e-4:  # stalled (the last iterates of an ill-conditioned problem): what it has
+            return x, "optimal_inaccurate" if p_inf <= feas_tol else "error", it
+        Sinv = [np.linalg.inv(S) for S in Ss]
+        H = Q.copy()
+        try:
+            for (S0, A), Si, Z in zip(blocks, Sinv, Zs):
+                m = S0.shape[0]
+                R = np.linalg.cholesky(sym(Si))              # S^-1 = R R'
+                L = np.linalg.cholesky(sym(Z))               # Z = L L'
+                Gi = (R.T @ A @ L).reshape(n, m * m)          # R' A_i L
+                H += Gi @ Gi.T                                # tr(A_i S^-1 A_j Z)
+        except np.linalg.LinAlgError:  # an iterate lost definiteness to rounding: what it has
+            return x, "optimal_inaccurate" if p_inf <= feas_tol else "error", it
+        d = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
+        try:
+            cf = scipy.linalg.cho_factor(H * d[:, None] * d[None, :])
+            solve = lambda rhs: d * scipy.linalg.cho_solve(cf, d * rhs)  # noqa: E731
+        except np.linalg.LinAlgError:
+            Hs = H * d[:, None] * d[None, :] + 1e-12 * np.eye(n)
+            solve = lambda rhs: d * np.linalg.lstsq(Hs, d * rhs, rcond=None)[0]  # noqa: E731
+
+        def direction(Ts):
+            rhs = -r_d + Fadj([T + sym(Si @ r @ Z) for T, Si, r, Z in zip(Ts, Sinv, r_p, Zs)])
+            dx = solve(rhs)
+            dS = [Fv - S0 - r for Fv, (S0, _), r in zip(F(dx), blocks, r_p)]  # A(dx) - r_p
+            dZ = [T - sym(Si @ dSj @ Z) for T, Si, dSj, Z in zip(Ts, Sinv, dS, Zs)]
+            return dx, dS, dZ
+
+        def step(dS, dZ):
+            return min([max_step(S, D) for S, D in zip(Ss, dS)] + [max_step(Z, D) for Z, D in zip(Zs, dZ)])
+
+        # predictor (sigma = 0), then the corrector with sigma = (mu_aff / mu)^3 and the second-order term
+        dx_a, dS_a, dZ_a = direction([-Z for Z in Zs])
+        a = step(dS_a, dZ_a)
+        mu_a = sum(float(np.vdot(S + a * D, Z + a * E)) for S, D, Z, E in zip(Ss, dS_a, Zs, dZ_a)) / nu
+        sigma = min(1.0, (mu_a / mu) ** 3)
+        dx, dS, dZ = direction([sigma * mu * Si - Z - sym(Si @ D @ E) for Si, Z, D, E in zip(Sinv, Zs, dS_a, dZ_a)])
+        a = min(1.0, 0.95 * step(dS, dZ))
+        x = x + a * dx
+        Ss = [sym(S + a * D) for S, D in zip(Ss, dS)]
+        Zs = [sym(Z + a * D) for Z, D in zip(Zs, dZ)]
+    return x, "user_limit", max_iter
+
+
+def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callable[[NDArray], NDArray], n_vars: int,
+                 *, margin: float, gap_tol: float = 1e-6, max_iter: int = 100, x0: NDArray | None = None,
+                 ) -> SmallSDPResult:
+    """min ||objective(h)||_2 (Frobenius for a matrix) subject to every matrix of ``lmis(h)`` <= -margin I.
+
+    ``lmis`` and ``objective`` are numpy functions affine in ``h`` (length ``n_vars``); the matrices of
+    ``lmis`` are symmetrised. :func:`_pd_solve` from ``x0`` (default 0; need not be feasible), stopped
+    when the duality gap is below ``gap_tol`` x ||objective||^2 and the residuals are small, or after
+    ``max_iter`` iterations (status "user_limit"). ``h`` is None only for status "error"; whether
+    the LMIs hold at ``h`` is for the caller to check.
+    """
+    t_start = time.perf_counter()
+    lin = _affine_blocks(lmis, n_vars)
+    f0, F = affine_coefficients(objective, n_vars)
+    x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
+    # ||f0 + F h||^2 / w = 1/2 h' Q h + c' h + const, w its value at the start (so that it is about 1 there)
+    r = f0 + F @ x
+    w = 1.0 / max(float(r @ r), 1e-300)
+    blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A) for L0, A in lin]
+    h, status, its = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x, max_iter,
+                               gap_tol, 1e-9)
+    return SmallSDPResult(h=h if status != "error" else None, status=status,
+                          seconds=time.perf_counter() - t_start, iterations=its)
+
+
+def min_norm_lmi_clarabel(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callable[[NDArray], NDArray],
+                          n_vars: int, *, margin: float, gap_tol: float = 1e-8, feas_tol: float = 1e-8,
+                          max_iter: int = 300, robust_kkt: bool = True) -> SmallSDPResult:
+    """:func:`min_norm_lmi` by Clarabel through its standard form (a cross-check in the tests; ~30 ms per
+    iteration at 100 variables and two 25 x 25 blocks, against ~5 ms for :func:`_pd_solve`, measured).
+
+    ``robust_kkt``: chordal decomposition off, static regularisation 1e-6, the settings
+    :class:`synthesis.lmi.SolverChoice` uses for the gridded problems. The status is Clarabel's.
+    """
+    import clarabel
+
+    t0 = time.perf_counter()
+    sizes = [L.shape[0] for L in lmis(np.zeros(n_vars))]
+    L0, LF = affine_coefficients(lambda h: np.concatenate([L.ravel() for L in lmis(h)]), n_vars)
+    b_parts, A_parts, at = [], [], 0
+    for m in sizes:
+        r, c, s = _svec_index(m)
+        flat = at + r * m + c
+        # s = b - A h = svec(-L(h) - margin I)
+        b_parts.append(s * (-L0[flat] - margin * (r == c)))
+        A_parts.append(s[:, None] * LF[flat])
+        at += m * m
+    f0, F = affine_coefficients(objective, n_vars)
+    # min t subject to ||f0 + F h|| <= t (a second-order cone: s = [t; f0 + F h] = b - A [h; t]); not the
+    # squared norm as a quadratic objective, whose P = F'F squares F's condition number (1e17 at a grid
+    # point of the Wu et al. example, where N^-1 and M^-1 make the controller ill-conditioned in h)
+    n_cols = n_vars + 1
+    A = sp.vstack([sp.csc_matrix(np.hstack([a, np.zeros((a.shape[0], 1))])) for a in A_parts]
+                  + [sp.csc_matrix(np.vstack([np.hstack([np.zeros(n_vars), [-1.0]]),
+                                              np.hstack([-F, np.zeros((F.shape[0], 1))])]))]).tocsc()
+    b = np.concatenate(b_parts + [np.concatenate([[0.0], f0])])
+    q = np.zeros(n_cols)
+    q[-1] = 1.0
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = gap_tol
+    settings.tol_feas = feas_tol
+    settings.max_iter = max_iter
+    if robust_kkt:
+        settings.chordal_decomposition_enable = False
+        settings.static_regularization_constant = 1e-6
+    solver = clarabel.DefaultSolver(sp.csc_matrix((n_cols, n_cols)), q, A, b,
+                                    [clarabel.PSDTriangleConeT(m) for m in sizes] + [clarabel.SecondOrderConeT(1 + f0.size)],
+                                    settings)
+    sol = solver.solve()
+    status = _STATUS.get(str(sol.status).split(".")[-1], "error")
+    h = np.asarray(sol.x, dtype=float)[:n_vars] if sol.x is not None and len(sol.x) == n_cols else None
+    if h is not None and not np.all(np.isfinite(h)):
+        h = None
+    return SmallSDPResult(h=h, status=status, seconds=time.perf_counter() - t0, iterations=int(sol.iterations))

@@ -44,7 +44,7 @@ class Bracket:
 
 def smallest_level(check: Callable[[float], Any], *, rtol: float, ok: Callable[[Any], bool] | None = None,
                    first: Any = None, start: float = 1.0, lo: float = 0.0, step: float = 4.0,
-                   max_solves: int = 30, max_level: float = 1e6,
+                   max_solves: int = 30, max_level: float = 1e6, confirm_first: bool = True,
                    say: Callable[[str, float], None] | None = None) -> Bracket:
     """Smallest level ``g`` with ``ok(check(g))``, to ``hi / lo <= 1 + rtol``, in at most ``max_solves`` checks.
 
@@ -56,6 +56,8 @@ def smallest_level(check: Callable[[float], Any], *, rtol: float, ok: Callable[[
         Whether a solution is accepted (default: its ``feasible`` attribute).
     first
         An accepted solution with a ``gamma`` attribute, the first upper level (no check spent on it).
+    confirm_first
+        False: an accepted ``first`` is the answer (``n_solves`` 0, ``lo`` as given), no check below it.
     start
         The first level tried when ``first`` is not given or not accepted.
     lo
@@ -82,6 +84,8 @@ def smallest_level(check: Callable[[float], Any], *, rtol: float, ok: Callable[[
     probe = None
     if first is not None and ok(first):
         hi, best = float(first.gamma), first
+        if not confirm_first:
+            return Bracket(lo=lo, hi=hi, best=best, n_solves=0, levels=[])
         probe = hi / (1 + rtol)
     else:
         g = start if lo <= 0 else max(start, lo * (1 + rtol))

@@ -312,7 +312,8 @@ def _add_lpvsyn(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--confirm-min", action="store_true",
                    help="one more solve at gamma_min / 1.01 when the minimiser's answer is inaccurate (a check, "
                         "not needed for the controller's certified level)")
-    p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel")
+    p.add_argument("--solver", choices=["dense", "clarabel", "scs"], default="dense",
+                   help="dense: the package's own interior-point method (default); clarabel, scs: through cvxpy")
     p.add_argument("--out", metavar="K.npz", help="write the controller file (docs/lpv.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object (gamma, status, seconds, n_states, ...)")
     p.set_defaults(func=_cmd_lpvsyn)
@@ -360,7 +361,8 @@ def _add_lpvnorm(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plant", metavar="PLANT.npz")
     p.add_argument("controller", metavar="K.npz", help="controller file written by beamctl lpvsyn --out")
     p.add_argument("--quadratic", action="store_true", help="one constant P (arbitrary rate)")
-    p.add_argument("--solver", choices=["clarabel", "scs"], default="clarabel")
+    p.add_argument("--solver", choices=["dense", "clarabel", "scs"], default="dense",
+                   help="dense: the package's own interior-point method (default); clarabel, scs: through cvxpy")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_lpvnorm)
 

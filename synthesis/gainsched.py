@@ -89,10 +89,12 @@ class SynthesisOptions:
     # in the load, both rate signs) fails closer to the optimum (measured: Clarabel "error" at 1.15)
     rate_backoff: tuple[float, ...] = (1.5, 2.0, 3.0)
     # bounded-rate route: the level minimised in one solve (Clarabel with its robust KKT settings; the
-    # defaults end in "error" on this problem, measured), then confirmed by one check at
-    # level / (1 + gamma_rtol), instead of bracketing from gamma_start: 2 solves instead of 11 on the
-    # defaults (measured); False: the bracketing search only
+    # defaults end in "error" on this problem, measured), instead of bracketing from gamma_start: 1 solve
+    # instead of 11 on the defaults (measured); False: the bracketing search only
     minimise_gamma: bool = True
+    # with minimise_gamma: also check level / (1 + gamma_rtol), and bisect on if it is feasible. On the
+    # defaults that check took 6.9 s and ended in "error" (confirms nothing; measured), so it is off
+    confirm_minimum: bool = False
 
     def __post_init__(self) -> None:
         if self.backoff < 1.0 or any(b < 1.0 for b in self.backoff_retry):
@@ -275,7 +277,7 @@ def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDA
 def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverChoice | None = None,
                  say: Callable[[str, float], None] | None = None,
                  solve: Callable[[float], Any] | None = None,
-                 first: Any = None) -> tuple[float, float, "RSSolution", list[dict]]:
+                 first: Any = None, confirm_first: bool = True) -> tuple[float, float, "RSSolution", list[dict]]:
     """Bracket, then bisect (geometrically) the smallest gamma at which :func:`solve_rs` is feasible
     (:func:`synthesis.bisection.smallest_level`).
 
@@ -283,7 +285,8 @@ def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverC
     object with ``feasible``, ``status`` and ``seconds``. ``first``: a solution of the problem with
     gamma minimised; when accepted, its level is the first upper bound and the first check sits at
     ``first.gamma / (1 + options.gamma_rtol)`` (one check confirms it), instead of the bracketing
-    search from ``options.gamma_start``.
+    search from ``options.gamma_start``; ``confirm_first=False``: no check, ``first`` is the answer
+    (``lo`` is then 0: nothing was shown infeasible).
 
     At most ``options.max_bisections`` feasibility solves (``first`` not counted). Returns ``(lo, hi, best, log)``:
     ``hi`` the smallest gamma shown feasible (``best`` its solution), ``lo`` the largest not
@@ -308,7 +311,7 @@ def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverC
                     "seconds": first.seconds, "stage": "min_gamma"})
     try:
         b = smallest_level(attempt, rtol=options.gamma_rtol, first=first, start=options.gamma_start,
-                           max_solves=options.max_bisections, say=say)
+                           max_solves=options.max_bisections, confirm_first=confirm_first, say=say)
     except NoFeasibleLevel as exc:
         raise SynthesisError(f"{exc}; last: {log[-1]}") from None
     return b.lo, b.hi, b.best, log
@@ -462,7 +465,8 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
         first = solve_rs_rate_bounded(verts, None, rate=rate, grid=grid, beta_max=options.beta_max,
                                       solver=dataclasses.replace(solver, robust_kkt=True))
     lo, hi, best, log = bisect_gamma(verts, options, solver, say,
-                                     solve=lambda g: solve(verts, g, 1.0, options.beta_max), first=first)
+                                     solve=lambda g: solve(verts, g, 1.0, options.beta_max), first=first,
+                                     confirm_first=options.confirm_minimum)
     seconds["bisection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     failures = []

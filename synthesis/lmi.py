@@ -60,10 +60,13 @@ from synthesis.genplant import Vertex
 __all__ = ["SolverChoice", "RSSolution", "solve_rs", "rs_residual", "rs_balancing", "reconstruct_vertex",
            "solve_rs_rate_bounded", "RateBoundedSolution", "rate_bounded_residual", "reconstruct_rate_bounded",
            "brl_rate_certificate", "brl_rate_residual",
-           "VertexController", "brl_certificate", "brl_residual", "closed_loop", "SOLVERS"]
+           "VertexController", "brl_certificate", "brl_residual", "closed_loop", "SOLVERS", "DENSE"]
 
 #: Accepted solver names (lower case, as on the command line) -> cvxpy solver.
 SOLVERS = {"clarabel": "CLARABEL", "scs": "SCS"}
+#: the package's own dense interior-point method (``synthesis.small_sdp``), for the problems that have a
+#: dense form (the gridded LPV synthesis LMIs, ``synthesis.lpv.lmis``); not a cvxpy solver
+DENSE = "dense"
 
 # Clarabel: tolerances an order below the LMI margins; SCS: its accuracy is lower, so the
 # margins below are sized for it and every result is checked a posteriori anyway.
@@ -93,8 +96,8 @@ class SolverChoice:
     retry_robust: bool = False
 
     def __post_init__(self) -> None:
-        if self.name not in SOLVERS:
-            raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {self.name!r}")
+        if self.name not in SOLVERS and self.name != DENSE:
+            raise ValueError(f"solver must be one of {sorted([*SOLVERS, DENSE])}, got {self.name!r}")
         if not (0 < self.eps < 1e-2):
             raise ValueError(f"eps must be in (0, 1e-2), got {self.eps}")
 
@@ -108,6 +111,9 @@ class SolverChoice:
         relative gap of 8.9e-5 with residuals of 4e-10 (a valid controller, discarded); on a design level
         0.06 % higher it stalled at 1.8e-4 (measured), hence 1e-3.
         """
+        if self.name == DENSE:
+            raise ValueError("solver 'dense' solves the gridded LPV synthesis LMIs only; this problem needs "
+                             f"one of {sorted(SOLVERS)}")
         status = self._solve(problem, self.robust_kkt, objective_tol)
         if status == "error" and self.retry_robust and not self.robust_kkt and self.name == "clarabel":
             status = self._solve(problem, True, objective_tol)

@@ -26,8 +26,10 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
-__all__ = ["affine_coefficients", "svec", "min_norm_lmi", "min_norm_lmi_clarabel", "SmallSDPResult"]
+__all__ = ["affine_coefficients", "affine_lmi_blocks", "svec", "min_norm_lmi", "min_linear_lmi", "min_norm_lmi_clarabel",
+           "SmallSDPResult", "one_blas_thread"]
 
 #: Clarabel's status -> the cvxpy names the rest of the package uses
 _STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
@@ -72,6 +74,44 @@ class SmallSDPResult:
     iterations: int
 
 
+def one_blas_thread():
+    """A context in which numpy's and scipy's BLAS run on one thread.
+
+    The matrices here are at most a few hundred rows; on this 2-core machine with the other core busy,
+    OpenBLAS' second thread made a 217 x 217 Cholesky factorisation take 41 ms instead of about 0.5 ms
+    and the Wu et al. minimiser 3.9 s instead of 1.8 s (measured); one thread is never slower at
+    these sizes.
+    """
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def affine_lmi_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int,
+                      tol: float = 0.0) -> list[tuple[NDArray, NDArray, NDArray]]:
+    """[(L0, A, idx)] per matrix of ``lmis``: L(x) = L0 + sum_k x[idx[k]] A[k], idx the variables it depends on.
+
+    ``lmis`` is a numpy function affine in ``x`` (length ``n_vars``), evaluated at 0 and at the unit
+    vectors; a variable whose coefficient in a block is zero (below ``tol`` x the largest) is left out
+    of that block, which keeps the Schur complement's blocks as small as the problem's structure
+    (an R-LMI does not depend on S).
+    """
+    base = [np.asarray(L, dtype=float) for L in lmis(np.zeros(n_vars))]
+    coeffs = [[] for _ in base]
+    e = np.zeros(n_vars)
+    for j in range(n_vars):
+        e[j] = 1.0
+        for k, (L, L0) in enumerate(zip(lmis(e), base)):
+            coeffs[k].append(np.asarray(L, dtype=float) - L0)
+        e[j] = 0.0
+    out = []
+    for L0, cs in zip(base, coeffs):
+        A = np.array(cs)
+        A = (A + A.transpose(0, 2, 1)) / 2
+        size = np.abs(A).reshape(n_vars, -1).max(axis=1)
+        idx = np.flatnonzero(size > tol * max(float(size.max()), 1e-300))
+        out.append(((L0 + L0.T) / 2, np.ascontiguousarray(A[idx]), idx))
+    return out
+
+
 def _affine_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int) -> list[tuple[NDArray, NDArray]]:
     """[(L0, L_lin)] per LMI block: L(h) = L0 + sum_i h_i L_lin[i] (L_lin: (n_vars, m, m), symmetrised)."""
     sizes = [L.shape[0] for L in lmis(np.zeros(n_vars))]
@@ -85,7 +125,15 @@ def _affine_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int) ->
     return out
 
 
-def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol):
+def _positive_definite(S: NDArray) -> bool:
+    try:
+        np.linalg.cholesky(S)
+        return True
+    except np.linalg.LinAlgError:
+        return False
+
+
+def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility=False):
     """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector, infeasible start) for
 
         minimise 1/2 x' Q x + c' x + const   subject to   S_j = S0_j + sum_i x_i A_j[i]  positive definite, every j
@@ -97,13 +145,18 @@ def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol):
     accepted only where every S0_j + A_j(x) passes a Cholesky test.
     """
     n = x.size
-    nu = sum(S0.shape[0] for S0, _ in blocks)
+    # a block may name the variables it depends on: (S0, A, idx) with A[k] the coefficient of x[idx[k]]
+    blocks = [b if len(b) == 3 else (b[0], b[1], np.arange(n)) for b in blocks]
+    nu = sum(S0.shape[0] for S0, _, _ in blocks)
 
     def F(xv):
-        return [S0 + np.tensordot(xv, A, axes=1) for S0, A in blocks]
+        return [S0 + np.tensordot(xv[idx], A, axes=1) for S0, A, idx in blocks]
 
     def Fadj(Zs):  # A*(Z)_i = sum_j <A_j[i], Z_j>
-        return sum(A.reshape(n, -1) @ Z.ravel() for (_, A), Z in zip(blocks, Zs))
+        out = np.zeros(n)
+        for (_, A, idx), Z in zip(blocks, Zs):
+            out[idx] += A.reshape(len(idx), -1) @ Z.ravel()
+        return out
 
     def sym(M):
         return (M + M.T) / 2
@@ -132,22 +185,27 @@ def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol):
         # converged: F(x) itself positive definite, small residuals, small gap
         p_inf = max(float(np.abs(r).max()) for r in r_p) / scale
         d_inf = float(np.abs(r_d).max()) / obj_scale
-        if p_inf <= feas_tol and d_inf <= 1e3 * feas_tol and nu * mu <= gap_tol * max(1e-12, abs(
-                0.5 * x @ Q @ x + c @ x + const)):
+        if feasibility:
+            if all(_positive_definite(Fv) for Fv in Fx):
+                return x, "optimal", it
+        elif (p_inf <= feas_tol and d_inf <= 1e3 * feas_tol and nu * mu <= gap_tol * max(1e-12, abs(
+                0.5 * x @ Q @ x + c @ x + const)) and all(_positive_definite(Fv) for Fv in Fx)):
+            # F(x) itself must pass, not only the slack S: a relative residual of 1e-9 of entries of 1e4 left
+            # the reconstruction's LMI 6e-6 short of its margin (measured)
             return x, "optimal", it
         if it > 1 and a < 1e-4:  # stalled (the last iterates of an ill-conditioned problem): what it has
-            return x, "optimal_inaccurate" if p_inf <= feas_tol else "error", it
+            return x, "optimal_inaccurate" if all(_positive_definite(Fv) for Fv in Fx) else "error", it
         Sinv = [np.linalg.inv(S) for S in Ss]
         H = Q.copy()
         try:
-            for (S0, A), Si, Z in zip(blocks, Sinv, Zs):
+            for (S0, A, idx), Si, Z in zip(blocks, Sinv, Zs):
                 m = S0.shape[0]
                 R = np.linalg.cholesky(sym(Si))              # S^-1 = R R'
                 L = np.linalg.cholesky(sym(Z))               # Z = L L'
-                Gi = (R.T @ A @ L).reshape(n, m * m)          # R' A_i L
-                H += Gi @ Gi.T                                # tr(A_i S^-1 A_j Z)
+                Gi = (R.T @ A @ L).reshape(len(idx), m * m)   # R' A_i L
+                H[np.ix_(idx, idx)] += Gi @ Gi.T              # tr(A_i S^-1 A_j Z)
         except np.linalg.LinAlgError:  # an iterate lost definiteness to rounding: what it has
-            return x, "optimal_inaccurate" if p_inf <= feas_tol else "error", it
+            return x, "optimal_inaccurate" if all(_positive_definite(Fv) for Fv in Fx) else "error", it
         d = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
         try:
             cf = scipy.linalg.cho_factor(H * d[:, None] * d[None, :])
@@ -159,7 +217,7 @@ def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol):
         def direction(Ts):
             rhs = -r_d + Fadj([T + sym(Si @ r @ Z) for T, Si, r, Z in zip(Ts, Sinv, r_p, Zs)])
             dx = solve(rhs)
-            dS = [Fv - S0 - r for Fv, (S0, _), r in zip(F(dx), blocks, r_p)]  # A(dx) - r_p
+            dS = [Fv - S0 - r for Fv, (S0, _, _), r in zip(F(dx), blocks, r_p)]  # A(dx) - r_p
             dZ = [T - sym(Si @ dSj @ Z) for T, Si, dSj, Z in zip(Ts, Sinv, dS, Zs)]
             return dx, dS, dZ
 
@@ -190,6 +248,11 @@ def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callab
     ``max_iter`` iterations (status "user_limit"). ``h`` is None only for status "error"; whether
     the LMIs hold at ``h`` is for the caller to check.
     """
+    with one_blas_thread():
+        return _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0)
+
+
+def _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0) -> SmallSDPResult:
     t_start = time.perf_counter()
     lin = _affine_blocks(lmis, n_vars)
     f0, F = affine_coefficients(objective, n_vars)
@@ -200,6 +263,25 @@ def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callab
     blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A) for L0, A in lin]
     h, status, its = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x, max_iter,
                                gap_tol, 1e-9)
+    return SmallSDPResult(h=h if status != "error" else None, status=status,
+                          seconds=time.perf_counter() - t_start, iterations=its)
+
+
+def min_linear_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | None, n_vars: int, *,
+                   gap_tol: float = 1e-7, max_iter: int = 100, x0: NDArray | None = None) -> SmallSDPResult:
+    """min c'x subject to every matrix of ``lmis(x)`` negative definite (margins are the caller's: L + eps I).
+
+    ``c=None``: a feasibility problem; it stops at the first iterate where every matrix passes a Cholesky
+    test (status "optimal"). Otherwise :func:`_pd_solve` to a duality gap of ``gap_tol`` x max(1, |c'x|).
+    ``h`` is None only for status "error"; the caller checks the LMIs at it.
+    """
+    t_start = time.perf_counter()
+    with one_blas_thread():
+        blocks = [(-L0, -A, idx) for L0, A, idx in affine_lmi_blocks(lmis, n_vars)]
+        x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
+        cc = np.zeros(n_vars) if c is None else np.asarray(c, dtype=float)
+        h, status, its = _pd_solve(blocks, np.zeros((n_vars, n_vars)), cc, 0.0, x, max_iter, gap_tol, 1e-9,
+                                   feasibility=c is None)
     return SmallSDPResult(h=h if status != "error" else None, status=status,
                           seconds=time.perf_counter() - t_start, iterations=its)
 

@@ -36,6 +36,16 @@ def test_a_certified_first_solution_is_confirmed_by_one_check():
     assert b.best is first and b.hi == first.gamma and b.lo == b.levels[0]
 
 
+def test_an_unconfirmed_first_solution_is_the_answer_without_a_check():
+    first = SimpleNamespace(gamma=5.0, feasible=True)
+    b = smallest_level(threshold(4.68), rtol=0.01, first=first, lo=0.7, confirm_first=False)
+    assert b.n_solves == 0 and b.levels == [] and b.best is first and (b.lo, b.hi) == (0.7, 5.0)
+    # not accepted: the search runs as without it
+    b = smallest_level(threshold(4.68), rtol=0.01, first=SimpleNamespace(gamma=5.0, feasible=False),
+                       confirm_first=False)
+    assert b.n_solves > 0 and 4.68 <= b.hi <= 4.68 * 1.01
+
+
 def test_a_first_solution_far_above_walks_down_then_bisects():
     G = 1.0
     b = smallest_level(threshold(G), rtol=0.01, first=SimpleNamespace(gamma=3.0, feasible=True))

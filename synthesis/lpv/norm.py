@@ -66,7 +66,7 @@ def frozen_hinf(loops: list[list[tuple]]) -> float:
 
 
 def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, basis: Basis | None = None,
-            solver: str = "clarabel", eps: float = 1e-7, x_min: float = 1e-6,
+            solver: str = "dense", eps: float = 1e-7, x_min: float = 1e-6,
             gamma_rtol: float = 0.01) -> LPVNormResult:
     """Induced L2 gain bound of lft(plant, K) on the plant's grid and rate bounds.
 
@@ -95,6 +95,10 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     d = diagonal_scaling([lp for per in loops for lp in per])
     loops = [[(A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D) for A, B, C, D in per] for per in loops]
     first = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
+    if first.certified and first.status == "optimal":  # a converged minimum, certified: no bisection
+        seconds["lmi"] = time.perf_counter() - t0
+        seconds["total"] = time.perf_counter() - t_all
+        return LPVNormResult(first.gamma, first.status, True, first.residual, mf, bP.constant, seconds)
     # the minimising solve ends inaccurate above the optimum (2.76 against 2.51 certified by a fixed level,
     # measured): bisect fixed levels between the largest frozen norm and it (or a level found by doubling)
     tried = []

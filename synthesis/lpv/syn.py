@@ -34,6 +34,7 @@ from synthesis.lmi import SolverChoice, rs_balancing
 from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthesis_lmi
 from synthesis.genplant import Vertex
 from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
+from synthesis.small_sdp import one_blas_thread
 
 __all__ = ["lpvsyn", "controller_on", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
 
@@ -223,7 +224,7 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
     return b.hi, b.best, lo
 
 
-def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "clarabel",
+def min_gamma(plant: GriddedLPV, *, quadratic: bool = False, constant_R: bool = False, solver: str = "dense",
               eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01,
               confirm_minimum: bool = False) -> tuple[float, float]:
     """(gamma_min, frozen LTI bound) of :func:`lpvsyn`'s first stage, without the controller."""
@@ -244,13 +245,14 @@ def lti_lower_bound(plant: GriddedLPV, points: Sequence[int] | None = None) -> f
     import control
 
     best = 0.0
-    for i in (range(plant.n_points) if points is None else points):
-        try:
-            _, _, g, _ = control.hinfsyn(plant.frozen(i), plant.n_y, plant.n_u)
-        except Exception:  # hinfsyn's own assumptions (e.g. a stabilisability test) are not ours: no bound
-            continue
-        if math.isfinite(float(g)):
-            best = max(best, float(g))
+    with one_blas_thread():  # slycot's sb10ad on one BLAS thread: 3 s instead of 8-10 s beside a busy core (measured)
+        for i in (range(plant.n_points) if points is None else points):
+            try:
+                _, _, g, _ = control.hinfsyn(plant.frozen(i), plant.n_y, plant.n_u)
+            except Exception:  # hinfsyn's own assumptions (e.g. a stabilisability test) are not ours: no bound
+                continue
+            if math.isfinite(float(g)):
+                best = max(best, float(g))
     return best
 
 
@@ -308,7 +310,7 @@ def bases_of(plant: GriddedLPV, quadratic: bool, constant_R: bool) -> tuple[Basi
 
 
 def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAULT_BACKOFF,
-           backoff_retry: tuple[float, ...] = (1.1, 1.5), constant_R: bool = False, solver: str = "clarabel",
+           backoff_retry: tuple[float, ...] = (1.1, 1.5), constant_R: bool = False, solver: str = "dense",
            eps: float = 1e-6, beta_max: float = 1e6, gamma_rtol: float = 0.01, confirm_minimum: bool = False,
            progress: Callable[[str, float], None] | None = None) -> LPVSynResult:
     """Rate-bounded (default) or quadratic (``quadratic=True``) H-inf synthesis on the plant's grid.
@@ -328,7 +330,9 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         then does not depend on d rho/dt. Default False: R and S share the plant's basis, as in
         LPVTools, and the controller's A depends affinely on the rate.
     solver, eps
-        ``"clarabel"`` or ``"scs"``; margin on the strict LMIs.
+        ``"dense"`` (default: ``synthesis.small_sdp``'s interior-point method on the dense problem; on the
+        Wu et al. example 6.5 s for gamma 0.9234, where Clarabel through cvxpy took 11 s for 0.9325,
+        measured), ``"clarabel"`` or ``"scs"`` (through cvxpy); margin on the strict LMIs.
     beta_max
         Bound on R and S (X, Y in LPVTools, which bounds them by 1e6 too).
     gamma_rtol

@@ -132,6 +132,10 @@ def _add_synthesize(sub: argparse._SubParsersAction) -> None:
                         "fast loads and one affine controller (the paper's formulation)")
     p.add_argument("--rate-grid", type=int, default=None, metavar="N",
                    help="loads of the bounded-rate LMIs and knots of the schedule (default 7, >= 2)")
+    p.add_argument("--reconstruction", choices=["spectral", "frobenius"], default="spectral",
+                   help="bounded rate: the controller reconstruction minimises the largest ||A_K|| over the grid in "
+                        "the spectral norm (default, ~14 s) or the Frobenius norm (~50 s; the shipped "
+                        "controller_default.npz's route); docs/synthesis.md")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_synthesize)
 
@@ -169,7 +173,8 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
             grid = SynthesisOptions.rate_grid if args.rate_grid is None else args.rate_grid
             if grid < 2:
                 raise _cli_error(f"--rate-grid: expected >= 2 loads, got {grid}")
-            options = SynthesisOptions(solver=args.solver, load_rate_N_per_s=args.load_rate, rate_grid=grid)
+            options = SynthesisOptions(solver=args.solver, load_rate_N_per_s=args.load_rate, rate_grid=grid,
+                                       reconstruction=args.reconstruction)
             result = synthesize(design, n_channels=args.channels, options=options, progress=update)
     except SynthesisError as exc:
         print(f"beamctl synthesize: synthesis failed: {exc}", file=sys.stderr)

@@ -48,7 +48,7 @@ import scipy.linalg
 from synthesis.bisection import NoFeasibleLevel, smallest_level
 from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
-from synthesis.lmi import (RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
+from synthesis.lmi import (RECONSTRUCTIONS, RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
                            rs_balancing, solve_rs, solve_rs_rate_bounded)
 from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams
 
@@ -95,6 +95,10 @@ class SynthesisOptions:
     # with minimise_gamma: also check level / (1 + gamma_rtol), and bisect on if it is feasible. On the
     # defaults that check took 6.9 s and ended in "error" (confirms nothing; measured), so it is off
     confirm_minimum: bool = False
+    # bounded-rate route: the controller reconstruction's objective, the largest ||A_K(lam_i)|| over the grid
+    # in the spectral norm (the dense solver, 13.9 s on the defaults) or the Frobenius norm (Clarabel, 49 s:
+    # the shipped controller_default.npz's); synthesis.lmi.reconstruct_rate_bounded, docs/synthesis.md
+    reconstruction: str = "spectral"
 
     def __post_init__(self) -> None:
         if self.backoff < 1.0 or any(b < 1.0 for b in self.backoff_retry):
@@ -106,6 +110,8 @@ class SynthesisOptions:
         if not 0 < self.hsv_rtol < 1:
             raise ValueError(f"hsv_rtol must be in (0, 1), got {self.hsv_rtol}")
         SolverChoice(self.solver, self.eps)  # validates solver name and eps
+        if self.reconstruction not in RECONSTRUCTIONS:
+            raise ValueError(f"reconstruction must be one of {RECONSTRUCTIONS}, got {self.reconstruction!r}")
         if self.load_rate_N_per_s is not None and not (math.isfinite(self.load_rate_N_per_s)
                                                        and self.load_rate_N_per_s > 0):
             raise ValueError(f"load_rate_N_per_s must be a finite number > 0 N/s (or None: arbitrary rate), "
@@ -481,7 +487,7 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
         M, _ = lyapunov_factors(final.S0 + 0.5 * final.S1, final.R)
         try:
             ctrl = reconstruct_rate_bounded(vb, final.R, final.S0, final.S1, M, gamma_d, rate=rate, grid=grid,
-                                            solver=solver)
+                                            solver=solver, objective=options.reconstruction)
         except RuntimeError as exc:
             failures.append(f"back-off {backoff}: {exc}")
             continue
@@ -497,7 +503,7 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
     for i, res in enumerate(ctrl.residuals):
         A_K, B_K, C_K, D_K = ctrl.A[i], ctrl.B[i], ctrl.C[i], ctrl.D[i]
         kc = VertexController(A=A_K, B=B_K, C=C_K, D=D_K, status=ctrl.statuses[i], norm_A=float(np.linalg.norm(A_K, 2)),
-                              residual=res, seconds=ctrl.seconds / len(lams), objective="frobenius")
+                              residual=res, seconds=ctrl.seconds / len(lams), objective=options.reconstruction)
         ctrls.append(_to_physical(kc, options.omega_0, coords["y_scale"]))
     seconds["reconstruction"] = ctrl.seconds
     k = final.R.shape[0]

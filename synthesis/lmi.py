@@ -59,7 +59,7 @@ from synthesis.genplant import Vertex
 
 __all__ = ["SolverChoice", "RSSolution", "solve_rs", "rs_residual", "rs_balancing", "reconstruct_vertex",
            "solve_rs_rate_bounded", "RateBoundedSolution", "rate_bounded_residual", "reconstruct_rate_bounded",
-           "brl_rate_certificate", "brl_rate_residual",
+           "RECONSTRUCTIONS", "brl_rate_certificate", "brl_rate_residual",
            "VertexController", "brl_certificate", "brl_residual", "closed_loop", "SOLVERS", "DENSE"]
 
 #: Accepted solver names (lower case, as on the command line) -> cvxpy solver.
@@ -334,27 +334,113 @@ def _embed(P, size: int, at: int = 0):
                     [Z((after, at)), Z((after, n)), Z((after, after))]])
 
 
+#: the beam's joint controller reconstructions (:func:`reconstruct_rate_bounded`)
+RECONSTRUCTIONS = ("spectral", "frobenius")
+
+
 def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray, X1: NDArray, M: NDArray,
-                             gamma: float, *, rate: float, grid: int = 7, solver: SolverChoice = SolverChoice()):
+                             gamma: float, *, rate: float, grid: int = 7, solver: SolverChoice = SolverChoice(),
+                             objective: str = "spectral"):
     """The scheduled controller for fixed Y = R, X(lam) = S0 + lam S1 (from :func:`solve_rs_rate_bounded`).
 
-    At each of ``grid`` equally spaced loads, the smallest ||[A_K, B_K; C_K, D_K]||_F that meets the
-    rate-bounded BRL for both signs of the rate (``synthesis.lpv.lmis.reconstruct``, the general LPV
-    API's per-grid-point reconstruction). With Y constant, M constant and N(lam) = (I - X(lam) Y) M'^-1,
-    Pi_1 = [[Y, I], [M', 0]] is constant: the congruence of the closed-loop BRL with Pi_1 turns dX_cl/dt
-    into diag(0, dX/dt) and the controller never needs dF_x/dt. Returns the ``GridController`` (design
-    coordinates; its ``P_cl`` is the closed-loop Lyapunov matrix at each load, affine in lam).
+    SGC variables affine in lam (``hats0 + lam hats1``), the rate-bounded BRL imposed on the grid for
+    both signs of the rate; among the admissible ones, the smallest largest norm of A_K(lam_i) over the
+    grid (bounds the controller's pole magnitudes, which the 5 kHz discretisation needs):
+    - ``objective="spectral"`` (default): ||A_K||_2 < t as the LMI [[-t I, A_K], [A_K', -t I]] < 0,
+      on the dense interior-point solver (``synthesis.small_sdp``): 19 iterations, 13.9 s on the
+      default design level;
+    - ``"frobenius"``: ||A_K||_F, a second-order cone, in cvxpy and Clarabel (49 s there): the route
+      of the shipped ``controller_default.npz``.
 
-    Until 2026-12 the SGC variables were affine in lam and solved jointly over the grid (648 variables,
-    14 PSD blocks of 39 x 39: 49 s in Clarabel for the default design); per load it is 7 problems of
-    324 variables and two blocks (10 s), each load's controller no larger (max ||A_K||_F 13.9 against
-    16.3 for the default design level) and its BRL margin larger (-2.4e-4 against -2.0e-6), measured.
-    Raises RuntimeError when a load has no controller or a BRL does not hold a posteriori.
+    With Y constant, M constant and N(lam) = (I - X(lam) Y) M'^-1, Pi_1 = [[Y, I], [M', 0]] is
+    constant: the congruence of the closed-loop BRL with Pi_1 turns dX_cl/dt into diag(0, dX/dt) and
+    the controller never needs dF_x/dt. The controller is rational in lam (through N(lam)^-1), which is
+    why the artifact holds it as a piecewise-affine schedule on the grid's knots. Returns the
+    ``synthesis.lpv.lmis.GridController`` at the grid loads (design coordinates; ``P_cl`` the
+    closed-loop Lyapunov matrix at each, affine in lam). Raises RuntimeError when the solver fails or
+    the BRLs do not hold a posteriori.
+
+    (Per grid load, the LPV API's ``synthesis.lpv.lmis.reconstruct`` is 4x faster but gave a controller
+    whose step peak ratio in ``beamctl demo`` was 0.296 against 0.163 and 0.214 for the joint ones;
+    measured, docs/synthesis.md.)
     """
-    from synthesis.lpv.lmis import reconstruct  # synthesis.lpv builds on this module; imported when used
+    from synthesis.gainsched import _closed_loop_lyapunov  # gainsched builds on this module
+    from synthesis.lpv.lmis import GridController
+    from synthesis.small_sdp import min_linear_lmi
 
-    parts, bR, bS, rates, _ = _as_gridded(vertices, np.linspace(0.0, 1.0, grid), rate)
-    return reconstruct(parts, bR, bS, rates, gamma, (Y,), (X0, X1), M, solver=solver)
+    if objective not in RECONSTRUCTIONS:
+        raise ValueError(f"objective: expected one of {RECONSTRUCTIONS}, got {objective!r}")
+    t0 = time.perf_counter()
+    v0, v1 = vertices
+    n, p2, m2 = v0.n, v0.C2.shape[0], v0.B2.shape[1]
+    shapes = ((n, n), (n, p2), (m2, n), (m2, p2))
+    n_h = int(sum(a * b for a, b in shapes))
+    lams = np.linspace(0.0, 1.0, grid)
+    parts = [_interpolated(v0, v1, float(lam)) for lam in lams]
+    Xs = [X0 + lam * X1 for lam in lams]
+    MinvT = np.linalg.inv(M.T)
+    Ns = [(np.eye(n) - X @ Y) @ MinvT for X in Xs]
+
+    def hats_at(h0, h1, lam):
+        return tuple(a + lam * b for a, b in zip(h0, h1))
+
+    def brls(h0, h1, lib):
+        """Per grid load and rate sign: the SGC LMI with the rate term (must be < 0)."""
+        out = []
+        for lam, v, X in zip(lams, parts, Xs):
+            L = _sgc_lmi(v, X, Y, gamma, *hats_at(h0, h1, lam), lib)
+            L = _sym(L) if lib is cp else (L + L.T) / 2
+            out += [L + _embed(sign * rate * X1, L.shape[0], n) for sign in (1.0, -1.0)]
+        return out
+
+    def A_K_at(h0, h1, i):
+        return _controller_from_hats(parts[i], Xs[i], Y, M, Ns[i], *hats_at(h0, h1, lams[i]))[0]
+
+    if objective == "spectral":
+        cuts = np.cumsum([a * b for a, b in shapes])[:-1]
+
+        def split(x):
+            return (tuple(p.reshape(sh) for p, sh in zip(np.split(x[:n_h], cuts), shapes)),
+                    tuple(p.reshape(sh) for p, sh in zip(np.split(x[n_h:2 * n_h], cuts), shapes)))
+
+        I_n = np.eye(n)
+
+        def lmis(x):  # every matrix negative definite; x = (hats0, hats1, t)
+            h0, h1 = split(x)
+            t = x[-1]
+            out = [L + solver.eps * np.eye(L.shape[0]) for L in brls(h0, h1, np)]
+            for i in range(grid):
+                A_K = A_K_at(h0, h1, i)
+                out.append(np.block([[-t * I_n, A_K], [A_K.T, -t * I_n]]))
+            return out
+
+        c = np.zeros(2 * n_h + 1)
+        c[-1] = 1.0
+        sol = min_linear_lmi(lmis, c, 2 * n_h + 1, gap_tol=RECONSTRUCTION_GAP_TOL)
+        status = sol.status
+        if sol.h is None:
+            raise RuntimeError(f"rate-bounded controller reconstruction failed: solver status {status!r}")
+        h0, h1 = split(sol.h)
+    else:
+        h0 = tuple(cp.Variable(sh) for sh in shapes)
+        h1 = tuple(cp.Variable(sh) for sh in shapes)
+        cons = [L << -solver.eps * np.eye(L.shape[0]) for L in brls(h0, h1, cp)]
+        norms = [cp.norm(A_K_at(h0, h1, i), "fro") for i in range(grid)]
+        status = solver.solve(cp.Problem(cp.Minimize(cp.maximum(*norms)), cons), objective_tol=RECONSTRUCTION_GAP_TOL)
+        if status not in _ACCEPTED or h0[0].value is None:
+            raise RuntimeError(f"rate-bounded controller reconstruction failed: solver status {status!r}")
+        h0, h1 = tuple(h.value for h in h0), tuple(h.value for h in h1)
+    L_all = brls(h0, h1, np)
+    residuals = tuple(max(float(np.linalg.eigvalsh(L).max()) for L in L_all[2 * i:2 * i + 2]) for i in range(grid))
+    if not max(residuals) < 0:
+        raise RuntimeError(f"rate-bounded controller reconstruction: the gridded BRL does not hold a posteriori "
+                           f"(largest eigenvalue {max(residuals):.3g}, solver status {status!r})")
+    Ks = [_controller_from_hats(v, X, Y, M, N, *hats_at(h0, h1, lam)) for lam, v, X, N in zip(lams, parts, Xs, Ns)]
+    return GridController(A=np.stack([k[0] for k in Ks]), B=np.stack([k[1] for k in Ks]),
+                          C=np.stack([k[2] for k in Ks]), D=np.stack([k[3] for k in Ks]),
+                          A_rate=np.zeros((grid, n, n)), residuals=residuals, statuses=(status,) * grid,
+                          seconds=time.perf_counter() - t0,
+                          P_cl=tuple(_closed_loop_lyapunov(X, Y, M, N) for X, N in zip(Xs, Ns)))
 
 
 def rs_balancing(R: NDArray, S: NDArray) -> tuple[NDArray, NDArray]:

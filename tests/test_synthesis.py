@@ -60,45 +60,6 @@ FULL = pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
 GAMMA_REPRO_RTOL = 0.02
 
 
-def _openblas_libraries() -> list[tuple]:
-    """``(set_num_threads, get_num_threads)`` of each OpenBLAS loaded in this process: numpy, scipy and
-    slycot each bring their own, with its own thread pool (found in /proc/self/maps)."""
-    import ctypes
-    import re
-
-    try:
-        maps = Path("/proc/self/maps").read_text()
-    except OSError:  # not Linux: the libraries keep their threads
-        return []
-    paths = set(re.findall(r"(/\S*openblas\S*\.so[.\d]*)$", maps, flags=re.M))
-    libs = []
-    for path in sorted(paths):
-        lib = ctypes.CDLL(path)
-        for suffix in ("scipy_openblas_{}_num_threads64_", "scipy_openblas_{}_num_threads", "openblas_{}_num_threads"):
-            if hasattr(lib, suffix.format("set")) and hasattr(lib, suffix.format("get")):
-                libs.append((getattr(lib, suffix.format("set")), getattr(lib, suffix.format("get"))))
-                break
-    return libs
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_blas_thread():
-    """One BLAS thread while this module runs (as every process the suite starts: hil.experiments.
-    SINGLE_THREAD_BLAS), the previous counts restored after. slycot's hinfsyn (the LTI vertex bounds) took
-    8-10 s with OpenBLAS's own threads and 3-3.4 s with one on the 2-core machine beside one busy core
-    (17-19 s against 4-5 s under the suite's load), measured; the results are the same computation's."""
-    import importlib
-
-    importlib.import_module("slycot")  # its OpenBLAS, loaded at control.hinfsyn's first call otherwise
-    libs = _openblas_libraries()
-    before = [get() for _, get in libs]
-    for set_threads, _ in libs:
-        set_threads(1)
-    yield
-    for (set_threads, _), n in zip(libs, before):
-        set_threads(n)
-
-
 @pytest.fixture(scope="module")
 def design() -> DesignParams:
     return DesignParams()
@@ -254,6 +215,33 @@ def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(
     assert not solve_rs(verts, 6.0).feasible
     with pytest.raises(ValueError, match="rate"):
         solve_rs_rate_bounded(verts, 6.0, rate=-1.0)
+
+
+def test_joint_spectral_reconstruction_is_certified_and_no_larger_than_a_feasible_one(design):
+    # On 2 loads any pair of per-load controllers is SGC-affine in lam, so the per-load reconstruction
+    # (the LPV API's) is a feasible point of the joint problem: the joint minimum of the largest
+    # ||A_K(lam_i)||_2 (the dense solver) is at most its largest one (measured 26.883 against 26.908)
+    from synthesis.lmi import _as_gridded, reconstruct_rate_bounded, solve_rs_rate_bounded
+    from synthesis.lpv.lmis import reconstruct
+
+    opts = SynthesisOptions()
+    gp = build_generalized_plant(design, 1)
+    verts, _ = design_coordinates(gp, opts)
+    rate = 1e5 / (opts.omega_0 * (gp.F_x_max - gp.F_x_min))
+    gamma = 8.0
+    sol = solve_rs_rate_bounded(verts, gamma, rate=rate, grid=2, alpha=1.2, beta_max=1e4)
+    assert sol.feasible
+    M, _ = lyapunov_factors(sol.S0 + 0.5 * sol.S1, sol.R)
+    k = reconstruct_rate_bounded(verts, sol.R, sol.S0, sol.S1, M, gamma, rate=rate, grid=2)
+    assert max(k.residuals) < 0 and k.A.shape[0] == 2
+    parts, bR, bS, rates, _ = _as_gridded(verts, np.array([0.0, 1.0]), rate)
+    per_load = reconstruct(parts, bR, bS, rates, gamma, (sol.R,), (sol.S0, sol.S1), M)
+    joint_max = max(np.linalg.norm(A, 2) for A in k.A)
+    assert joint_max <= max(np.linalg.norm(A, 2) for A in per_load.A) * (1 + 1e-3)
+    for i in range(2):  # the frozen closed loops at the grid loads (design coordinates) are stable
+        assert np.linalg.eigvals(closed_loop(parts[i], k.A[i], k.B[i], k.C[i], k.D[i])[0]).real.max() < 0
+    with pytest.raises(ValueError, match="objective"):
+        reconstruct_rate_bounded(verts, sol.R, sol.S0, sol.S1, M, gamma, rate=rate, grid=2, objective="nuclear")
 
 
 def test_reconstruction_is_certified_when_the_lyapunov_variables_do_not_commute(design):

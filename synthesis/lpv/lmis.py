@@ -411,9 +411,9 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         dX, dY = bS.rate_at(S_k, i), bR.rate_at(R_k, i)
         N = (np.eye(n) - X @ Y) @ MinvT
         use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
-        # the barrier method returns points that hold with the margin by construction (a Cholesky test); if it
+        # the dense solver returns points that hold with the margin by construction (a Cholesky test); if it
         # finds none, smaller margins (the synthesis LMIs guarantee some margin, not this one); each point
-        # starts from the previous point's solution, usually feasible there already (no phase I)
+        # starts from the previous point's solution
         for margin in (solver.eps, solver.eps / 10, solver.eps / 100):
             hv, status, worst, dt = _reconstruct_point(v, X, Y, M, N, gamma, dX, dY, use_rates, margin, solver,
                                                        RECONSTRUCTION_GAP_TOL, x0)

@@ -440,7 +440,7 @@ def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, m
                        solver: SolverChoice, gap_tol: float, x0=None):
     """One grid point of :func:`reconstruct`: (SGC values or None, status, largest BRL eigenvalue, seconds).
 
-    Solved by :func:`synthesis.small_sdp.min_norm_lmi`, a dense barrier method (Clarabel took 0.8 s per Wu
+    Solved by :func:`synthesis.small_sdp.min_norm_lmi`, a dense primal-dual method (Clarabel took 0.8 s per Wu
     et al. grid point, ~30 ms per iteration on its sparse KKT system; measured), whatever ``solver.name``
     is; ``x0``: a starting point (the SGC variables, flattened). The returned point is judged by the
     eigenvalue check.

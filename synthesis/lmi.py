@@ -404,6 +404,7 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
                     tuple(p.reshape(sh) for p, sh in zip(np.split(x[n_h:2 * n_h], cuts), shapes)))
 
         I_n = np.eye(n)
+        slack = 1e-3 * solver.eps  # what the dense solver may spend of the margin (see synthesis.small_sdp)
 
         def lmis(x):  # every matrix negative definite; x = (hats0, hats1, t)
             h0, h1 = split(x)
@@ -411,14 +412,14 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
             out = [L + solver.eps * np.eye(L.shape[0]) for L in brls(h0, h1, np)]
             for i in range(grid):
                 A_K = A_K_at(h0, h1, i)
-                out.append(np.block([[-t * I_n, A_K], [A_K.T, -t * I_n]]))
+                out.append(np.block([[(slack - t) * I_n, A_K], [A_K.T, (slack - t) * I_n]]))
             return out
 
         c = np.zeros(2 * n_h + 1)
         c[-1] = 1.0
-        sol = min_linear_lmi(lmis, c, 2 * n_h + 1, gap_tol=RECONSTRUCTION_GAP_TOL)
+        sol = min_linear_lmi(lmis, c, 2 * n_h + 1, gap_tol=RECONSTRUCTION_GAP_TOL, slack=slack)
         status = sol.status
-        if sol.h is None:
+        if sol.h is None or status not in _ACCEPTED:
             raise RuntimeError(f"rate-bounded controller reconstruction failed: solver status {status!r}")
         h0, h1 = split(sol.h)
     else:

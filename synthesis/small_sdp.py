@@ -126,6 +126,8 @@ def _affine_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int) ->
 
 
 def _positive_definite(S: NDArray) -> bool:
+    if not np.all(np.isfinite(S)):  # numpy's Cholesky does not raise on NaN
+        return False
     try:
         np.linalg.cholesky(S)
         return True
@@ -133,7 +135,14 @@ def _positive_definite(S: NDArray) -> bool:
         return False
 
 
-def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility=False):
+def _pd_solve(*args, **kwargs):
+    # an unbounded or degenerate problem overflows in the last steps; the non-finite step is detected and
+    # ended on (status "user_limit"/"error"), so numpy's warnings there say nothing more
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _pd_iterate(*args, **kwargs)
+
+
+def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility=False, slack=0.0):
     """Primal-dual interior point (HKM direction, Mehrotra predictor-corrector, infeasible start) for
 
         minimise 1/2 x' Q x + c' x + const   subject to   S_j = S0_j + sum_i x_i A_j[i]  positive definite, every j
@@ -141,12 +150,27 @@ def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility=F
     The Newton system is the n x n Schur complement Q + sum_j G_j G_j' with G_j[i] = R_j' A_j[i] L_j
     (S_j^-1 = R_j R_j', Z_j = L_j L_j'), formed with two large matrix products per block and solved by
     a Jacobi-scaled Cholesky: for a few hundred variables that is milliseconds, where a sparse conic
-    solver's KKT system with the dense PSD scalings takes tens. Returns (x, status, iterations); x is
-    accepted only where every S0_j + A_j(x) passes a Cholesky test.
+    solver's KKT system with the dense PSD scalings takes tens. A block may be ``(S0, A, idx)``, A[k]
+    the coefficient of x[idx[k]].
+
+    Returns (x, status, iterations):
+    - "optimal": small residuals, a duality gap below ``gap_tol`` x |objective| (floored at 1e-9), and
+      every S0_j + A_j(x) + ``slack`` I itself passes a Cholesky test (feasibility mode: the first x that
+      passes). An optimum on the boundary is approached from either side, so a caller that built a
+      margin into S0 passes a small fraction of it as ``slack`` (the LMIs then hold with the rest);
+    - "optimal_inaccurate": it stalled, ran out of iterations or of numerical precision, and the last
+      iterate that passed the Cholesky test had a gap within 1e3 x ``gap_tol``: that iterate;
+    - "user_limit": the same, farther from the optimum (e.g. an unbounded objective): that iterate;
+    - "infeasible": a block without variables is not positive definite;
+    - "error": no iterate passed (x is the last one).
     """
     n = x.size
-    # a block may name the variables it depends on: (S0, A, idx) with A[k] the coefficient of x[idx[k]]
     blocks = [b if len(b) == 3 else (b[0], b[1], np.arange(n)) for b in blocks]
+    if not all(_positive_definite(S0) for S0, _, idx in blocks if len(idx) == 0):
+        return x, "infeasible", 0
+    blocks = [b for b in blocks if len(b[2])]  # constant blocks: checked once, above
+    if n == 0 or not blocks:
+        return x, ("optimal" if n == 0 else "user_limit"), 0
     nu = sum(S0.shape[0] for S0, _, _ in blocks)
 
     def F(xv):
@@ -161,80 +185,100 @@ def _pd_solve(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility=F
     def sym(M):
         return (M + M.T) / 2
 
+    def objective(xv):
+        return float(0.5 * xv @ Q @ xv + c @ xv + const)
+
     def max_step(P, D):
-        """Largest a in (0, 1] with P + a D positive semidefinite (P positive definite)."""
-        C = np.linalg.cholesky(P)
-        Ci = np.linalg.inv(C)
+        """Largest a > 0 with P + a D positive semidefinite (P positive definite; inf if every a is)."""
+        Ci = np.linalg.inv(np.linalg.cholesky(P))
         lam = float(np.linalg.eigvalsh(sym(Ci @ D @ Ci.T)).min())
-        return 1.0 if lam >= -1.0 else -1.0 / lam
+        return np.inf if lam >= 0.0 else -1.0 / lam
+
+    best = None  # (x, gap ratio) of the last iterate whose F(x) passed the Cholesky test
+
+    def finish(it):
+        if best is None:
+            return x, "error", it
+        return best[0], ("optimal_inaccurate" if best[1] <= 1e3 * gap_tol else "user_limit"), it
 
     Fx = F(x)
     scale = 1.0 + max(float(np.abs(S).max()) for S in Fx)
     Ss = []
     for S in Fx:
-        lam = float(np.linalg.eigvalsh(S).min())
+        lam = float(np.linalg.eigvalsh(S).min()) if np.all(np.isfinite(S)) else -np.inf
+        if not np.isfinite(lam):
+            return x, "error", 0
         Ss.append(S + max(0.0, 0.1 * scale - lam) * np.eye(S.shape[0]) if lam < 0.1 * scale else S.copy())
     Zs = [np.eye(S.shape[0]) for S in Ss]
     obj_scale = 1.0 + float(np.abs(c).max()) + float(np.abs(Q).max())
     a = 1.0
     for it in range(1, max_iter + 1):
-        Fx = F(x)
-        r_p = [S - Fv for S, Fv in zip(Ss, Fx)]                   # S - F(x)
-        r_d = Q @ x + c - Fadj(Zs)
-        mu = sum(float(np.vdot(S, Z)) for S, Z in zip(Ss, Zs)) / nu
-        # converged: F(x) itself positive definite, small residuals, small gap
-        p_inf = max(float(np.abs(r).max()) for r in r_p) / scale
-        d_inf = float(np.abs(r_d).max()) / obj_scale
-        if feasibility:
-            if all(_positive_definite(Fv) for Fv in Fx):
-                return x, "optimal", it
-        elif (p_inf <= feas_tol and d_inf <= 1e3 * feas_tol and nu * mu <= gap_tol * max(1e-12, abs(
-                0.5 * x @ Q @ x + c @ x + const)) and all(_positive_definite(Fv) for Fv in Fx)):
-            # F(x) itself must pass, not only the slack S: a relative residual of 1e-9 of entries of 1e4 left
-            # the reconstruction's LMI 6e-6 short of its margin (measured)
-            return x, "optimal", it
-        if it > 1 and a < 1e-4:  # stalled (the last iterates of an ill-conditioned problem): what it has
-            return x, "optimal_inaccurate" if all(_positive_definite(Fv) for Fv in Fx) else "error", it
-        Sinv = [np.linalg.inv(S) for S in Ss]
-        H = Q.copy()
         try:
+            Fx = F(x)
+            r_p = [S - Fv for S, Fv in zip(Ss, Fx)]                   # S - F(x)
+            r_d = Q @ x + c - Fadj(Zs)
+            mu = sum(float(np.vdot(S, Z)) for S, Z in zip(Ss, Zs)) / nu
+            p_inf = max(float(np.abs(r).max()) for r in r_p) / scale
+            d_inf = float(np.abs(r_d).max()) / obj_scale
+            # F(x) itself must pass, not only the slack S: a relative residual of 1e-9 of entries of 1e4 left the
+            # reconstruction's LMI 6e-6 short of its margin (measured)
+            feasible = all(_positive_definite(Fv + slack * np.eye(Fv.shape[0]) if slack else Fv) for Fv in Fx)
+            if feasible:
+                if feasibility:
+                    return x, "optimal", it
+                gap = nu * mu / max(1e-9, abs(objective(x)))
+                # the dual residual grows again near the end of ill-conditioned problems (2e-5 measured); it only
+                # loosens the gap as a bound, the constraints are what the Cholesky test checked
+                best = (x, gap if d_inf <= 1e-4 else np.inf)
+                if p_inf <= feas_tol and d_inf <= 1e-4 and gap <= gap_tol:
+                    return x, "optimal", it
+            if it > 1 and a < 1e-4:  # stalled (the last iterates of an ill-conditioned problem)
+                return finish(it)
+            Sinv = [np.linalg.inv(S) for S in Ss]
+            H = Q.copy()
             for (S0, A, idx), Si, Z in zip(blocks, Sinv, Zs):
                 m = S0.shape[0]
                 R = np.linalg.cholesky(sym(Si))              # S^-1 = R R'
                 L = np.linalg.cholesky(sym(Z))               # Z = L L'
                 Gi = (R.T @ A @ L).reshape(len(idx), m * m)   # R' A_i L
                 H[np.ix_(idx, idx)] += Gi @ Gi.T              # tr(A_i S^-1 A_j Z)
-        except np.linalg.LinAlgError:  # an iterate lost definiteness to rounding: what it has
-            return x, "optimal_inaccurate" if all(_positive_definite(Fv) for Fv in Fx) else "error", it
-        d = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
-        try:
-            cf = scipy.linalg.cho_factor(H * d[:, None] * d[None, :])
-            solve = lambda rhs: d * scipy.linalg.cho_solve(cf, d * rhs)  # noqa: E731
-        except np.linalg.LinAlgError:
-            Hs = H * d[:, None] * d[None, :] + 1e-12 * np.eye(n)
-            solve = lambda rhs: d * np.linalg.lstsq(Hs, d * rhs, rcond=None)[0]  # noqa: E731
+            d = 1.0 / np.sqrt(np.maximum(np.diag(H), 1e-300))
+            try:
+                cf = scipy.linalg.cho_factor(H * d[:, None] * d[None, :])
+                solve = lambda rhs: d * scipy.linalg.cho_solve(cf, d * rhs)  # noqa: E731
+            except np.linalg.LinAlgError:
+                Hs = H * d[:, None] * d[None, :] + 1e-12 * np.eye(n)
+                solve = lambda rhs: d * np.linalg.lstsq(Hs, d * rhs, rcond=None)[0]  # noqa: E731
 
-        def direction(Ts):
-            rhs = -r_d + Fadj([T + sym(Si @ r @ Z) for T, Si, r, Z in zip(Ts, Sinv, r_p, Zs)])
-            dx = solve(rhs)
-            dS = [Fv - S0 - r for Fv, (S0, _, _), r in zip(F(dx), blocks, r_p)]  # A(dx) - r_p
-            dZ = [T - sym(Si @ dSj @ Z) for T, Si, dSj, Z in zip(Ts, Sinv, dS, Zs)]
-            return dx, dS, dZ
+            def direction(Ts):
+                rhs = -r_d + Fadj([T + sym(Si @ r @ Z) for T, Si, r, Z in zip(Ts, Sinv, r_p, Zs)])
+                dx = solve(rhs)
+                if not np.all(np.isfinite(dx)):
+                    raise FloatingPointError("non-finite Newton step")
+                dS = [Fv - S0 - r for Fv, (S0, _, _), r in zip(F(dx), blocks, r_p)]  # A(dx) - r_p
+                dZ = [T - sym(Si @ dSj @ Z) for T, Si, dSj, Z in zip(Ts, Sinv, dS, Zs)]
+                return dx, dS, dZ
 
-        def step(dS, dZ):
-            return min([max_step(S, D) for S, D in zip(Ss, dS)] + [max_step(Z, D) for Z, D in zip(Zs, dZ)])
+            def step(dS, dZ):
+                return min([max_step(S, D) for S, D in zip(Ss, dS)] + [max_step(Z, D) for Z, D in zip(Zs, dZ)])
 
-        # predictor (sigma = 0), then the corrector with sigma = (mu_aff / mu)^3 and the second-order term
-        dx_a, dS_a, dZ_a = direction([-Z for Z in Zs])
-        a = step(dS_a, dZ_a)
-        mu_a = sum(float(np.vdot(S + a * D, Z + a * E)) for S, D, Z, E in zip(Ss, dS_a, Zs, dZ_a)) / nu
-        sigma = min(1.0, (mu_a / mu) ** 3)
-        dx, dS, dZ = direction([sigma * mu * Si - Z - sym(Si @ D @ E) for Si, Z, D, E in zip(Sinv, Zs, dS_a, dZ_a)])
-        a = min(1.0, 0.95 * step(dS, dZ))
+            # predictor (sigma = 0), then the corrector with sigma = (mu_aff / mu)^3 and the second-order term
+            dx_a, dS_a, dZ_a = direction([-Z for Z in Zs])
+            a = min(1.0, step(dS_a, dZ_a))
+            mu_a = sum(float(np.vdot(S + a * D, Z + a * E)) for S, D, Z, E in zip(Ss, dS_a, Zs, dZ_a)) / nu
+            sigma = min(1.0, (mu_a / mu) ** 3)
+            dx, dS, dZ = direction([sigma * mu * Si - Z - sym(Si @ D @ E)
+                                    for Si, Z, D, E in zip(Sinv, Zs, dS_a, dZ_a)])
+            # a full step where 5 % short of the boundary allows it: it removes the primal residual at once (at
+            # 0.95 of a capped step the residual and mu shrank alike, and F(x) itself never passed near an
+            # active constraint; measured on a 1 x 1 LMI)
+            a = min(1.0, 0.95 * step(dS, dZ))
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # out of numerical precision
+            return finish(it)
         x = x + a * dx
         Ss = [sym(S + a * D) for S, D in zip(Ss, dS)]
         Zs = [sym(Z + a * D) for Z, D in zip(Zs, dZ)]
-    return x, "user_limit", max_iter
+    return finish(max_iter)
 
 
 def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callable[[NDArray], NDArray], n_vars: int,
@@ -259,20 +303,25 @@ def _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0) -> Sma
     x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
     # ||f0 + F h||^2 / w = 1/2 h' Q h + c' h + const, w its value at the start (so that it is about 1 there)
     r = f0 + F @ x
-    w = 1.0 / max(float(r @ r), 1e-300)
+    # floored by F's size: an objective that is 0 at the start must not blow the scaling up
+    w = 1.0 / max(float(r @ r), float(np.sum(F * F)) / max(n_vars, 1), 1e-300)
     blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A) for L0, A in lin]
+    # the optimum lies on the LMIs' boundary: 1e-3 of the margin may be spent on approaching it from outside
     h, status, its = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x, max_iter,
-                               gap_tol, 1e-9)
-    return SmallSDPResult(h=h if status != "error" else None, status=status,
+                               gap_tol, 1e-9, slack=1e-3 * margin)
+    return SmallSDPResult(h=h if status not in ("error", "infeasible") else None, status=status,
                           seconds=time.perf_counter() - t_start, iterations=its)
 
 
 def min_linear_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | None, n_vars: int, *,
-                   gap_tol: float = 1e-7, max_iter: int = 100, x0: NDArray | None = None) -> SmallSDPResult:
+                   gap_tol: float = 1e-7, max_iter: int = 100, x0: NDArray | None = None,
+                   slack: float = 0.0) -> SmallSDPResult:
     """min c'x subject to every matrix of ``lmis(x)`` negative definite (margins are the caller's: L + eps I).
 
     ``c=None``: a feasibility problem; it stops at the first iterate where every matrix passes a Cholesky
-    test (status "optimal"). Otherwise :func:`_pd_solve` to a duality gap of ``gap_tol`` x max(1, |c'x|).
+    test (status "optimal"). Otherwise :func:`_pd_solve` to a duality gap of ``gap_tol`` x |c'x| (floored
+    at 1e-9); its statuses are documented there. ``slack``: a violation the answer may have (the caller
+    built a larger margin into ``lmis``: pass a small fraction of it).
     ``h`` is None only for status "error"; the caller checks the LMIs at it.
     """
     t_start = time.perf_counter()
@@ -281,8 +330,8 @@ def min_linear_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | No
         x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
         cc = np.zeros(n_vars) if c is None else np.asarray(c, dtype=float)
         h, status, its = _pd_solve(blocks, np.zeros((n_vars, n_vars)), cc, 0.0, x, max_iter, gap_tol, 1e-9,
-                                   feasibility=c is None)
-    return SmallSDPResult(h=h if status != "error" else None, status=status,
+                                   feasibility=c is None, slack=slack)
+    return SmallSDPResult(h=h if status not in ("error", "infeasible") else None, status=status,
                           seconds=time.perf_counter() - t_start, iterations=its)
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from synthesis.small_sdp import affine_coefficients, min_norm_lmi, min_norm_lmi_clarabel, svec
+from synthesis.small_sdp import affine_coefficients, affine_lmi_blocks, min_linear_lmi, min_norm_lmi, min_norm_lmi_clarabel, svec
 
 
 def _random_problem(seed: int, n_vars: int = 12, sizes=(6, 5), n_obj: int = 9):
@@ -77,3 +77,74 @@ def test_min_norm_lmi_on_infeasible_lmis_is_not_optimal():
     out = min_norm_lmi(lmis, lambda h: h, 1, margin=1e-6, max_iter=60)
     assert out.status != "optimal"
     assert out.h is None or _worst(lmis, out.h) > 0
+
+
+def _random_linear_problem(seed: int, n_vars: int = 8, sizes=(5, 4)):
+    """min c'x over affine LMIs (margin 1e-6) with a known interior point x_f and a box |x_i| <= 10
+    (bounded); the second block leaves out the last two variables."""
+    rng = np.random.default_rng(seed)
+    x_f = rng.uniform(-1, 1, n_vars)
+    mats = []
+    for k, m in enumerate(sizes):
+        lin = rng.normal(size=(n_vars, m, m))
+        lin = lin + lin.transpose(0, 2, 1)
+        if k == 1:
+            lin[-2:] = 0.0
+        mats.append((-np.eye(m) - np.tensordot(x_f, lin, axes=1), lin))
+    c = rng.normal(size=n_vars)
+
+    def lmis(x):
+        return [L0 + np.tensordot(x, lin, axes=1) + 1e-6 * np.eye(L0.shape[0]) for L0, lin in mats] + [
+            np.diag(x - 10.0), np.diag(-x - 10.0)]
+
+    return lmis, c, n_vars
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_min_linear_lmi_matches_clarabel(seed):
+    import cvxpy as cp
+
+    lmis, c, n = _random_linear_problem(seed)
+    ours = min_linear_lmi(lmis, c, n, gap_tol=1e-9, slack=1e-9)
+    # the optimum is on the boundary: it may be approached from outside by at most the slack
+    assert ours.status == "optimal" and _worst(lmis, ours.h) <= 1e-9
+    x = cp.Variable(n)
+    L0s = lmis(np.zeros(n))
+    cons = []
+    for j, L0 in enumerate(L0s):
+        expr = L0 + sum(x[i] * (lmis(np.eye(n)[i])[j] - L0) for i in range(n))
+        cons.append((expr + expr.T) / 2 << 0)
+    ref = cp.Problem(cp.Minimize(c @ x), cons)
+    ref.solve(solver="CLARABEL")
+    assert float(c @ ours.h) == pytest.approx(ref.value, rel=1e-6, abs=1e-7)
+
+
+def test_affine_lmi_blocks_keep_only_the_variables_a_block_depends_on():
+    lmis, _, n = _random_linear_problem(4)
+    blocks = affine_lmi_blocks(lmis, n)
+    assert list(blocks[0][2]) == list(range(n)) and list(blocks[1][2]) == list(range(n - 2))
+    x = np.random.default_rng(5).normal(size=n)
+    for (L0, A, idx), L in zip(blocks, lmis(x)):
+        assert np.allclose(L0 + np.tensordot(x[idx], A, axes=1), L, atol=1e-12)
+
+
+def test_min_linear_lmi_on_degenerate_problems_reports_what_it_found():
+    # a constant block that is not negative definite: infeasible, before any iteration
+    out = min_linear_lmi(lambda x: [np.array([[x[0] - 1.0]]), np.eye(2)], np.array([1.0]), 1)
+    assert out.status == "infeasible" and out.h is None
+    # a constant block that holds is ignored; the rest is solved
+    out = min_linear_lmi(lambda x: [np.array([[-x[0] - 1.0]]), np.array([[x[0] - 3.0]]), -np.eye(2)],
+                         np.array([1.0]), 1, gap_tol=1e-9, slack=1e-9)
+    assert out.status == "optimal" and out.h[0] == pytest.approx(-1.0, abs=1e-6)
+    # unbounded below (x0 -> -inf keeps [[x0, x1], [x1, x0]] negative definite): never "optimal"
+    out = min_linear_lmi(lambda x: [np.array([[x[0], x[1]], [x[1], x[0]]])], np.array([1.0, 0.3]), 2, max_iter=60)
+    assert out.status in ("user_limit", "error")
+    # a variable in no block with a cost: unbounded, an answer but not "optimal"
+    out = min_linear_lmi(lambda x: [np.array([[x[0] - 1.0]])], np.array([0.0, 1.0]), 2, max_iter=40)
+    assert out.status != "optimal"
+
+
+def test_min_norm_lmi_from_a_start_where_the_objective_is_zero():
+    # ||h|| is 0 at h = 0, which is infeasible; the optimum of 1 - h0 - h1 < 0 is (0.5, 0.5)
+    out = min_norm_lmi(lambda h: [np.array([[1.0 - h[0] - h[1]]])], lambda h: h, 2, margin=1e-6, gap_tol=1e-9)
+    assert out.status == "optimal" and np.allclose(out.h, [0.5, 0.5], atol=1e-4)

@@ -310,6 +310,7 @@ def _solve_synthesis_lmi_dense(parts, bR: Basis, bS: Basis, rates, gamma, alpha,
     I = np.eye(n)
     cpts = list(_coupling_points(bR, bS, coupling_points))
     eps = solver.eps
+    slack = 1e-3 * eps  # what the dense solver may violate by (an optimum on the boundary, approached from outside)
 
     def unpack(x):
         RS = mats(x)
@@ -320,20 +321,21 @@ def _solve_synthesis_lmi_dense(parts, bR: Basis, bS: Basis, rates, gamma, alpha,
         out = [_sym_np(L) + eps * np.eye(L.shape[0]) for L in _synthesis_blocks(proj, R_k, S_k, bR, bS, rates, g, np,
                                                                                    r_points)]
         t = float(x[i_t]) if i_t is not None else 0.0
+        # the non-strict constraints get the solver's slack as their margin (it may spend that much)
         for i in cpts:
             R, S = bR.at(R_k, i), bS.at(S_k, i)
-            out.append(t * np.eye(2 * n) - np.block([[R, alpha * I], [alpha * I, S]]))
+            out.append((t + slack) * np.eye(2 * n) - np.block([[R, alpha * I], [alpha * I, S]]))
             if not (bS.constant and i != cpts[0]):
-                out.append(S - beta_max * I)
-        out += [bR.at(R_k, i) - beta_max * I for i in (cpts[:1] if bR.constant else cpts)]
-        return out + ([np.array([[-g]])] if gamma is None else [])
+                out.append(S - (beta_max - slack) * I)
+        out += [bR.at(R_k, i) - (beta_max - slack) * I for i in (cpts[:1] if bR.constant else cpts)]
+        return out + ([np.array([[slack - g]])] if gamma is None else [])
 
     c = _unit(n_vars, i_g) if gamma is None else _unit(n_vars, i_t, -1.0) if i_t is not None else None
     build = time.perf_counter() - t_build
     # the coupling margin is a preference (a duality gap of 1e-3 of it); the level itself to 1e-7
-    out = min_linear_lmi(lmis, c, n_vars, gap_tol=RECONSTRUCTION_GAP_TOL if i_t is not None else 1e-7)
+    out = min_linear_lmi(lmis, c, n_vars, gap_tol=RECONSTRUCTION_GAP_TOL if i_t is not None else 1e-7, slack=slack)
     dt = out.seconds
-    if out.h is None:
+    if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
         return GridLMISolution(out.status, float(gamma) if gamma is not None else float("nan"), None, None, dt,
                                float("nan"), build_seconds=build)
     R_k, S_k, g_val = unpack(out.h)
@@ -466,7 +468,7 @@ def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, m
 
     n_vars = int(sum(a * b for a, b in shapes))
     out = min_norm_lmi(lmis, controller, n_vars, margin=margin, gap_tol=gap_tol, x0=x0)
-    if out.h is None:
+    if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
         return None, out.status, float("nan"), out.seconds
     worst = max(float(np.linalg.eigvalsh(L).max()) for L in lmis(out.h))
     return hats_of(out.h), out.status, worst, out.seconds
@@ -576,6 +578,7 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
     ns, mats = _triu_unpacker(n, bP.k)
     n_vars = bP.k * ns + (gamma is None)
     I = np.eye(n)
+    slack = 1e-3 * solver.eps  # as in _solve_synthesis_lmi_dense
 
     def unpack(x):
         return mats(x), (float(x[-1]) if gamma is None else float(gamma))
@@ -588,14 +591,14 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
             P = bP.at(P_k, i)
             out.append(x_min * I - P)
             if x_max is not None:
-                out.append(P - x_max * I)
+                out.append(P - (x_max - slack) * I)
         out += [_sym_np(L) + solver.eps * np.eye(L.shape[0]) for L in _analysis_blocks(loops, bP, rates, P_k, g, np)]
-        return out + ([np.array([[-g]])] if gamma is None else [])
+        return out + ([np.array([[slack - g]])] if gamma is None else [])
 
     c = _unit(n_vars, n_vars - 1) if gamma is None else None
     build = time.perf_counter() - t_build
-    out = min_linear_lmi(lmis, c, n_vars)
-    if out.h is None:
+    out = min_linear_lmi(lmis, c, n_vars, slack=slack)
+    if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
         return AnalysisSolution(out.status, float("nan"), None, out.seconds, float("nan"), build)
     P_k, g_val = unpack(out.h)
     Pv = tuple(P_k)

@@ -68,7 +68,29 @@ def rig(tmp_path_factory):
     yield {"tmp": tmp, "daemon": d, "ctx": ctx, "client": c, "ready": d.ready, "cfg": cfg}
     c.close()
     d.kill()
-    ctx.term()
+    # destroy, not term: term() waits for every socket of the context, and a test that failed between
+    # opening a socket and closing it hung the suite's teardown here (measured: a fresh-clone CI run)
+    ctx.destroy(linger=0)
+
+
+@pytest.fixture(autouse=True)
+def _daemon_back_to_inactive(request):
+    """After each test, the shared daemon back to inactive (deactivate or reset), so that one failed test
+    does not fail the ones after it (a stall-test failure under load failed all five after it, measured)."""
+    yield
+    if "rig" not in request.fixturenames:
+        return
+    rig = request.getfixturevalue("rig")
+    if rig["daemon"].proc.poll() is not None:
+        return
+    try:
+        state = rig["client"]("status")["state"]
+        if state == "active":
+            rig["client"]("deactivate")
+        elif state == "error":
+            rig["client"]("reset")
+    except zmq.ZMQError:  # a daemon that does not answer: the next test says so
+        pass
 
 
 def _plant(rig, name: str, **kw) -> PlantProcess:
@@ -181,24 +203,29 @@ def test_stalled_subscriber_leaves_miss_rate(rig):
     # a reading subscriber sees telemetry frames with the documented keys
     ctx = rig["ctx"]
     reader = ctx.socket(zmq.SUB)
-    reader.setsockopt(zmq.SUBSCRIBE, b"telemetry")
-    reader.setsockopt(zmq.RCVTIMEO, 5000)
-    reader.connect(rig["ready"]["telemetry"])
-    topic, body = reader.recv_multipart()
-    frame = json.loads(body)
-    assert {"t_s", "F_x_N", "y_V", "u_V", "q_mm", "status", "counters", "state"} <= set(frame)
-    reader.close(0)
+    try:
+        reader.setsockopt(zmq.SUBSCRIBE, b"telemetry")
+        reader.setsockopt(zmq.RCVTIMEO, 5000)
+        reader.connect(rig["ready"]["telemetry"])
+        topic, body = reader.recv_multipart()
+        frame = json.loads(body)
+        assert {"t_s", "F_x_N", "y_V", "u_V", "q_mm", "status", "counters", "state"} <= set(frame)
+    finally:
+        reader.close(0)
     quiet = _window(c, 2.0)
     stalled = ctx.socket(zmq.SUB)
-    stalled.setsockopt(zmq.SUBSCRIBE, b"")
-    stalled.setsockopt(zmq.RCVHWM, 1)
-    stalled.setsockopt(zmq.RCVBUF, 4096)
-    stalled.connect(rig["ready"]["telemetry"])  # never read
-    time.sleep(0.5)
-    loaded = _window(c, 2.0)
-    assert c("deactivate")["ok"]
-    p.result()
-    stalled.close(0)
+    try:
+        stalled.setsockopt(zmq.SUBSCRIBE, b"")
+        stalled.setsockopt(zmq.RCVHWM, 1)
+        stalled.setsockopt(zmq.RCVBUF, 4096)
+        stalled.connect(rig["ready"]["telemetry"])  # never read
+        time.sleep(0.5)
+        loaded = _window(c, 2.0)
+        assert c("deactivate")["ok"]
+        p.result()
+    finally:
+        stalled.close(0)
+        p.kill()
     r0, r1 = quiet[1] / quiet[0], loaded[1] / loaded[0]
     print(f"\nstalled subscriber: miss rate without {r0:.2e} ({quiet[1]}/{quiet[0]}), with {r1:.2e} "
           f"({loaded[1]}/{loaded[0]})")

@@ -122,7 +122,7 @@ def rig(tmp_path_factory):
            "largest": largest, "bad": bad}
     c.close()
     d.kill()
-    ctx.term()
+    ctx.destroy(linger=0)  # not term(): it waits forever on a socket a failed test left open (test_daemon_process)
 
 
 def _plant(rig, name: str, **kw) -> PlantProcess:

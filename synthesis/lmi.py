@@ -372,8 +372,8 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
         raise ValueError(f"objective: expected one of {RECONSTRUCTIONS}, got {objective!r}")
     t0 = time.perf_counter()
     v0, v1 = vertices
-    n, p2, m2 = v0.n, v0.C2.shape[0], v0.B2.shape[1]
-    shapes = ((n, n), (n, p2), (m2, n), (m2, p2))
+    n = v0.n
+    shapes = _sgc_shapes(v0)
     n_h = int(sum(a * b for a, b in shapes))
     lams = np.linspace(0.0, 1.0, grid)
     parts = [_interpolated(v0, v1, float(lam)) for lam in lams]
@@ -397,11 +397,8 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
         return _controller_from_hats(parts[i], Xs[i], Y, M, Ns[i], *hats_at(h0, h1, lams[i]))[0]
 
     if objective == "spectral":
-        cuts = np.cumsum([a * b for a, b in shapes])[:-1]
-
         def split(x):
-            return (tuple(p.reshape(sh) for p, sh in zip(np.split(x[:n_h], cuts), shapes)),
-                    tuple(p.reshape(sh) for p, sh in zip(np.split(x[n_h:2 * n_h], cuts), shapes)))
+            return _hats_from_vector(x[:n_h], shapes), _hats_from_vector(x[n_h:2 * n_h], shapes)
 
         I_n = np.eye(n)
         slack = 1e-3 * solver.eps  # what the dense solver may spend of the margin (see synthesis.small_sdp)
@@ -486,6 +483,18 @@ def _sgc_lmi(v: Vertex, X: NDArray, Y: NDArray, gamma: float, Ah, Bh, Ch, Dh, li
                  [M21, M22, M32.T, M42.T],
                  [M31, M32, -gamma * np.eye(m1), M43.T],
                  [M41, M42, M43, -gamma * np.eye(p1)]])
+
+
+def _sgc_shapes(v: Vertex) -> tuple:
+    """Shapes of the SGC variables (A^, B^, C^, D^) of a vertex."""
+    n, p2, m2 = v.n, v.C2.shape[0], v.B2.shape[1]
+    return (n, n), (n, p2), (m2, n), (m2, p2)
+
+
+def _hats_from_vector(h: NDArray, shapes: tuple) -> tuple:
+    """The SGC variables of ``shapes`` from one flat vector (the dense solvers' variables), in order."""
+    cuts = np.cumsum([a * b for a, b in shapes])[:-1]
+    return tuple(part.reshape(sh) for part, sh in zip(np.split(h, cuts), shapes))
 
 
 def _controller_from_hats(v: Vertex, X, Y, M, N, Ah, Bh, Ch, Dh):

@@ -112,19 +112,6 @@ def affine_lmi_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int,
     return out
 
 
-def _affine_blocks(lmis: Callable[[NDArray], Sequence[NDArray]], n_vars: int) -> list[tuple[NDArray, NDArray]]:
-    """[(L0, L_lin)] per LMI block: L(h) = L0 + sum_i h_i L_lin[i] (L_lin: (n_vars, m, m), symmetrised)."""
-    sizes = [L.shape[0] for L in lmis(np.zeros(n_vars))]
-    L0, LF = affine_coefficients(lambda h: np.concatenate([L.ravel() for L in lmis(h)]), n_vars)
-    out, at = [], 0
-    for m in sizes:
-        c0 = L0[at:at + m * m].reshape(m, m)
-        lin = LF[at:at + m * m].T.reshape(n_vars, m, m)
-        out.append(((c0 + c0.T) / 2, (lin + lin.transpose(0, 2, 1)) / 2))
-        at += m * m
-    return out
-
-
 def _positive_definite(S: NDArray) -> bool:
     if not np.all(np.isfinite(S)):  # numpy's Cholesky does not raise on NaN
         return False
@@ -298,14 +285,14 @@ def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callab
 
 def _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0) -> SmallSDPResult:
     t_start = time.perf_counter()
-    lin = _affine_blocks(lmis, n_vars)
+    lin = affine_lmi_blocks(lmis, n_vars)
     f0, F = affine_coefficients(objective, n_vars)
     x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
     # ||f0 + F h||^2 / w = 1/2 h' Q h + c' h + const, w its value at the start (so that it is about 1 there)
     r = f0 + F @ x
     # floored by F's size: an objective that is 0 at the start must not blow the scaling up
     w = 1.0 / max(float(r @ r), float(np.sum(F * F)) / max(n_vars, 1), 1e-300)
-    blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A) for L0, A in lin]
+    blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A, idx) for L0, A, idx in lin]
     # the optimum lies on the LMIs' boundary: 1e-3 of the margin may be spent on approaching it from outside
     h, status, its = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x, max_iter,
                                gap_tol, 1e-9, slack=1e-3 * margin)

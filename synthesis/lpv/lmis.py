@@ -45,7 +45,7 @@ from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one
 from synthesis.genplant import Vertex
 from synthesis.small_sdp import min_linear_lmi, min_norm_lmi
 from synthesis.lmi import (_ACCEPTED, DENSE, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed,
-                           _null_bases, _sgc_lmi, _sym)
+                           _hats_from_vector, _null_bases, _sgc_lmi, _sgc_shapes, _sym)
 
 __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
            "analysis_lmi", "analysis_residual", "AnalysisSolution"]
@@ -447,12 +447,10 @@ def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, m
     is; ``x0``: a starting point (the SGC variables, flattened). The returned point is judged by the
     eigenvalue check.
     """
-    n, p2, m2 = v.n, v.C2.shape[0], v.B2.shape[1]
-    shapes = ((n, n), (n, p2), (m2, n), (m2, p2))
-    cuts = np.cumsum([a * b for a, b in shapes])[:-1]
+    shapes = _sgc_shapes(v)
 
     def hats_of(h):
-        return tuple(part.reshape(sh) for part, sh in zip(np.split(h, cuts), shapes))
+        return _hats_from_vector(h, shapes)
 
     def lmis(h):
         hv = hats_of(h)

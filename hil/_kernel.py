@@ -117,8 +117,15 @@ class PlantModel(NamedTuple):
     V_b: NDArray  #: (2N+1,) (at the switch node: the value just after it)
     V_z_left: NDArray  #: (n_rf,) the voltage just before the switch node: V_z_left . x_rf + V_a_left u_a
     V_a_left: float
-    r_u: float  #: residual flexibility of the truncated modes, strain per V at the stack
-    r_d: float  #: strain per N mm of moment
+    dK: NDArray  #: (G, n, n) static response of the modes not integrated (hil.truth.StaticResidual) on F_grid:
+    db_u: NDArray  #: (G, n)   added to K_e_m - F K_g_m, b_u, b_d, c_strain, c_mid, interpolated linearly in F_x
+    db_d: NDArray  #: (G, n)   (held at the table's ends outside it)
+    dc_strain: NDArray  #: (G, n)
+    dc_mid: NDArray  #: (G, n)
+    r_u: NDArray  #: (G,) their strain per V at the stack
+    r_d: NDArray  #: (G,) strain per N mm of moment
+    q_u: NDArray  #: (G,) their mid-span deflection per V, mm
+    q_d: NDArray  #: (G,) per N mm
     G_pa: float  #: piezo amplifier gain, V/V
     V_p_limit_V: float  #: stack voltage limit (+-), V
     M_0_Nmm: float  #: imperfection moment d = (M_0 + e F_x) [dir_y, dir_z], N mm
@@ -131,7 +138,7 @@ class PlantModel(NamedTuple):
     noise_F_N: float  #: rms of the load cell noise, N
     delay_whole: int  #: m: whole samples between the frame and the start of its output's action
     delay_substep: int  #: j: RK4 sub-step (0..N-1) of the sample at which u_a gives way to u_b
-    F_grid: NDArray  #: (G,) loads of the exact-discretisation table, N (uniform)
+    F_grid: NDArray  #: (G,) loads of the exact-discretisation table and of the static response, N (uniform)
     Phi: NDArray  #: (G, nz, nz) transition matrix over one sample
     Gu_early: NDArray  #: (G, nz) response to u_a (held over the first j/N of the sample)
     Gu_late: NDArray  #: (G, nz) response to u_b (held over the rest)
@@ -244,23 +251,37 @@ def _load(prof, t):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _grid_pos(pm, F):  # pragma: no cover - compiled
+    """(j, w): F (N) between F_grid[j] and F_grid[j+1] at weight w, held at the table's ends."""
+    ng = pm.F_grid.shape[0]
+    pos = (F - pm.F_grid[0]) / (pm.F_grid[1] - pm.F_grid[0])
+    pos = min(max(pos, 0.0), ng - 1.0)
+    j = min(int(pos), ng - 2)
+    return j, pos - j
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _deriv(pm, x, F, Vp, d, out):  # pragma: no cover - compiled
     """d/dt of [eta, eta', x_sg] at load F (N), stack voltage Vp (V) and moment d (N mm)."""
     n = pm.b_u.shape[0]
     ns = pm.B_sg.shape[0]
-    yb = pm.r_u * Vp + pm.r_d * d
+    j, w = _grid_pos(pm, F)
+    v = 1.0 - w
+    yb = (v * pm.r_u[j] + w * pm.r_u[j + 1]) * Vp + (v * pm.r_d[j] + w * pm.r_d[j + 1]) * d
     for i in range(n):
         out[i] = x[n + i]
-        yb += pm.c_strain[i] * x[i]
+        yb += (pm.c_strain[i] + v * pm.dc_strain[j, i] + w * pm.dc_strain[j + 1, i]) * x[i]
     for i in range(n):
-        acc = pm.b_u[i] * Vp + pm.b_d[i] * d
-        for j in range(n):
-            acc -= (pm.K_e_m[i, j] - F * pm.K_g_m[i, j]) * x[j] + pm.D_m[i, j] * x[n + j]
+        acc = (pm.b_u[i] + v * pm.db_u[j, i] + w * pm.db_u[j + 1, i]) * Vp \
+            + (pm.b_d[i] + v * pm.db_d[j, i] + w * pm.db_d[j + 1, i]) * d
+        for k in range(n):
+            acc -= (pm.K_e_m[i, k] - F * pm.K_g_m[i, k] + v * pm.dK[j, i, k] + w * pm.dK[j + 1, i, k]) * x[k] \
+                + pm.D_m[i, k] * x[n + k]
         out[n + i] = acc
     for i in range(ns):
         acc = pm.B_sg[i] * yb
-        for j in range(ns):
-            acc += pm.A_sg[i, j] * x[2 * n + j]
+        for k in range(ns):
+            acc += pm.A_sg[i, k] * x[2 * n + k]
         out[2 * n + i] = acc
 
 
@@ -454,17 +475,27 @@ def advance(pm, Z, ua, ub, F0, F1, work, force_rk4):  # pragma: no cover - compi
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def outputs(pm, Z, p):  # pragma: no cover - compiled
-    """(y in V, true mid-span deflection in mm) of plane p at the current state."""
+def outputs(pm, Z, p, F, d):  # pragma: no cover - compiled
+    """(y in V, true mid-span deflection in mm without its stack-voltage term) of plane p at the current
+    state, load F (N) and moment d (N mm); :func:`q_true_voltage_term` adds the rest."""
     nrf = pm.C_rf.shape[0]
     n = pm.c_mid.shape[0]
     y = 0.0
     for i in range(pm.C_sg.shape[0]):
         y += pm.C_sg[i] * Z[p, nrf + 2 * n + i]
-    q = 0.0
+    j, w = _grid_pos(pm, F)
+    v = 1.0 - w
+    q = (v * pm.q_d[j] + w * pm.q_d[j + 1]) * d
     for i in range(n):
-        q += pm.c_mid[i] * Z[p, nrf + i]
+        q += (pm.c_mid[i] + v * pm.dc_mid[j, i] + w * pm.dc_mid[j + 1, i]) * Z[p, nrf + i]
     return y, q
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def q_true_voltage_term(pm, F, Vp):  # pragma: no cover - compiled
+    """The mid-span deflection (mm) of the statically responding modes due to the stack voltage Vp (V)."""
+    j, w = _grid_pos(pm, F)
+    return ((1.0 - w) * pm.q_u[j] + w * pm.q_u[j + 1]) * Vp
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -492,8 +523,9 @@ def _sense(pm, prof, Z, k, fr):  # pragma: no cover - compiled
     fr[C_T] = t
     fr[C_F] = F0
     fr[C_FM] = F0 + pm.noise_F_N * np.random.standard_normal() if pm.noise_F_N > 0.0 else F0
+    m0 = pm.M_0_Nmm + pm.e_mm * F0
     for p in range(2):
-        y, qt = outputs(pm, Z, p)
+        y, qt = outputs(pm, Z, p, F0, m0 * (pm.dir_y if p == 0 else pm.dir_z))
         if pm.noise_y_V > 0.0:
             y += pm.noise_y_V * np.random.standard_normal()
         fr[C_Y0 + p] = y
@@ -534,6 +566,7 @@ def _actuate(pm, ps, k, F0, F1, fr, ir):  # pragma: no cover - compiled
     for p in range(2):
         fr[C_U0 + p] = first[p]
         fr[C_VP0 + p] = voltage_now(pm, ps.Z, first, p)
+        fr[C_QT0 + p] += q_true_voltage_term(pm, F0, fr[C_VP0 + p])  # q_true's V_p term (_sense has the rest)
     flags = 0
     status = ps.info_line[rf, D_STATUS]
     if status & _SATURATED_BIT:
@@ -578,8 +611,6 @@ def simulate(pm, Z, prof, u_seq, k0, force_rk4, delayed, y_out, q_out, F_out):  
         t = (k0 + k) * T
         F0 = _load(prof, t)
         F1 = _load(prof, t + T)
-        for p in range(2):
-            y_out[k, p], q_out[k, p] = outputs(pm, Z, p)
         F_out[k] = F0
         for p in range(2):
             if delayed:
@@ -588,6 +619,11 @@ def simulate(pm, Z, prof, u_seq, k0, force_rk4, delayed, y_out, q_out, F_out):  
             else:
                 ua[p] = u_seq[k, p]
                 ub[p] = u_seq[k, p]
+        m0 = pm.M_0_Nmm + pm.e_mm * F0
+        for p in range(2):
+            y_out[k, p], q_out[k, p] = outputs(pm, Z, p, F0, m0 * (pm.dir_y if p == 0 else pm.dir_z))
+            # the output in force at t_k: u_a when the switch is inside the sample (as _actuate records it)
+            q_out[k, p] += q_true_voltage_term(pm, F0, voltage_now(pm, Z, ua if pm.delay_substep > 0 else ub, p))
         advance(pm, Z, ua, ub, F0, F1, work, force_rk4)
 
 

@@ -44,7 +44,7 @@ from hil.profiles import LoadProfile, parse_profile
 from hil.truth import PlantConfig, TruthModel, build_truth_model, load_plant_config
 from rt_core.protocol import MAX_ACTUATOR_FRAME_AGE_PERIODS
 
-__all__ = ["Emulator", "EmulatorResult", "pack_model", "new_state", "profile_bundle", "plane_system", "add_emulator_arguments", "emulator_main",
+__all__ = ["Emulator", "EmulatorResult", "pack_model", "new_state", "profile_bundle", "plane_system", "plane_systems", "add_emulator_arguments", "emulator_main",
            "serve_and_record", "warm_up", "wait_for_peer", "check_max_frame_age", "RING_ROWS", "HANDSHAKE_TIMEOUT_S",
            "MAX_FRAME_AGE_LIMIT_PERIODS"]
 
@@ -87,34 +87,45 @@ def _stage_matrices(A: NDArray, B: NDArray, T: float, nsub: int) -> tuple[NDArra
     return E, G
 
 
-def plane_system(model: TruthModel, F_x: float) -> tuple[NDArray, NDArray, NDArray]:
-    """Continuous linear system of one plane at load F_x (N) without the voltage limit.
+def plane_systems(model: TruthModel, F_x) -> tuple[NDArray, NDArray, NDArray]:
+    """Continuous linear systems of one plane at each load of ``F_x`` (N) without the voltage limit.
 
-    States ``[x_rf, eta, eta', x_sg]``, inputs u (V, real-time output) and d (N mm). Returns (A, B_u, B_d).
+    States ``[x_rf, eta, eta', x_sg]``, inputs u (V, real-time output) and d (N mm); the beam's matrices
+    at each load (:meth:`hil.truth.TruthModel.beam_at`: dynamic modes and the others' static
+    response). Returns (A, B_u, B_d) with a leading load axis.
     """
+    F = np.atleast_1d(np.asarray(F_x, float))
+    L = len(F)
     rf, sg, n = model.rf, model.sg, model.n_modes
     nrf, ns = rf.n, sg.n
     nz = nrf + 2 * n + ns
     G_pa = model.params.G_pa
-    A = np.zeros((nz, nz))
-    Bu = np.zeros(nz)
-    Bd = np.zeros(nz)
+    b = model.beam_at(F)
+    A = np.zeros((L, nz, nz))
+    Bu = np.zeros((L, nz))
+    Bd = np.zeros((L, nz))
     r, e, v, s = slice(0, nrf), slice(nrf, nrf + n), slice(nrf + n, nrf + 2 * n), slice(nrf + 2 * n, nz)
-    A[r, r] = rf.A
-    Bu[r] = rf.B[:, 0]
-    A[e, v] = np.eye(n)
-    A[v, e] = -(model.K_e_m - F_x * model.K_g_m)
-    A[v, v] = -model.D_m
-    A[v, r] = G_pa * np.outer(model.b_u, rf.C[0])  # V_p = G_pa (C_rf x_rf + D_rf u)
-    Bu[v] = G_pa * model.b_u * rf.D[0, 0]
-    Bd[v] = model.b_d
+    A[:, r, r] = rf.A
+    Bu[:, r] = rf.B[:, 0]
+    A[:, e, v] = np.eye(n)
+    A[:, v, e] = -b.K
+    A[:, v, v] = -model.D_m
+    A[:, v, r] = G_pa * b.b_u[:, :, None] * rf.C[0][None, None, :]  # V_p = G_pa (C_rf x_rf + D_rf u)
+    Bu[:, v] = G_pa * b.b_u * rf.D[0, 0]
+    Bd[:, v] = b.b_d
     bsg = sg.B[:, 0]
-    A[s, e] = np.outer(bsg, model.c_strain)
-    A[s, r] = G_pa * model.r_u * np.outer(bsg, rf.C[0])
-    A[s, s] = sg.A
-    Bu[s] = G_pa * model.r_u * rf.D[0, 0] * bsg
-    Bd[s] = model.r_d * bsg
+    A[:, s, e] = bsg[None, :, None] * b.c_strain[:, None, :]
+    A[:, s, r] = G_pa * b.r_u[:, None, None] * np.outer(bsg, rf.C[0])[None]
+    A[:, s, s] = sg.A
+    Bu[:, s] = G_pa * rf.D[0, 0] * b.r_u[:, None] * bsg[None]
+    Bd[:, s] = b.r_d[:, None] * bsg[None]
     return A, Bu, Bd
+
+
+def plane_system(model: TruthModel, F_x: float) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`plane_systems` at one load F_x (N): (A, B_u, B_d)."""
+    A, Bu, Bd = plane_systems(model, [float(F_x)])
+    return A[0], Bu[0], Bd[0]
 
 
 def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float = 1.0
@@ -127,14 +138,10 @@ def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float 
     the part of Gu due to a u held over the last ``late_fraction`` of the sample (the delay line's
     u_b; 1.0: all of Gu).
     """
-    A0, Bu, Bd = plane_system(model, 0.0)
-    nz = A0.shape[0]
-    nrf, n = model.rf.n, model.n_modes
-    F = np.asarray(F_x, float)
-    M = np.zeros((len(F), nz + 3, nz + 3))
-    M[:, :nz, :nz] = A0
-    # the one block that depends on the load, written as plane_system writes it (same round-off)
-    M[:, nrf + n:nrf + 2 * n, nrf:nrf + n] = -(model.K_e_m[None] - F[:, None, None] * model.K_g_m[None])
+    A, Bu, Bd = plane_systems(model, F_x)
+    L, nz = A.shape[0], A.shape[1]
+    M = np.zeros((L, nz + 3, nz + 3))
+    M[:, :nz, :nz] = A
     M[:, :nz, nz] = Bu
     M[:, :nz, nz + 1] = Bd
     M[:, nz + 1, nz + 2] = 1.0 / T  # d' = (d(T) - d(0)) / T carried by the last state
@@ -174,7 +181,7 @@ def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
     The exact discretisation is tabulated every ``F_TABLE_STEP_N`` from ``F_table_min_N`` (rounded
     down to the step: the nodes are those of the full table, so the values are too) to
     ``F_table_max_N`` (default 1.2 F_x,max of the parameters); loads outside the table use the RK4
-    path. The delay is the model's (:meth:`hil.truth.TruthModel.delay`).
+    path, with the static response of the other modes held at the table's end. The delay is the model's (:meth:`hil.truth.TruthModel.delay`).
     """
     p, pl = model.params, model.plant
     T = 1.0 / p.f_s
@@ -190,6 +197,8 @@ def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
     Fgrid = np.arange(F_lo, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
     Phi, Gu, Ga, Gb, Gu_late = _discretise(model, Fgrid, T, late_fraction=1.0 - j_sub / nsub)
     Gu_early = np.zeros_like(Gu) if j_sub == 0 else Gu - Gu_late
+    # the static response of the modes that are not integrated, on the same grid (the RK4 path and q_true)
+    dK, dbu, dbd, dc, dm, ru, rd, qu, qd = model.residual.corrections(Fgrid)
     V_z, V_a, V_b, V_z_left, V_a_left = _node_voltage_forms(E, G, model.rf.C[0], float(model.rf.D[0, 0]),
                                                             float(p.G_pa), 2 * j_sub)
     c = np.ascontiguousarray
@@ -198,7 +207,8 @@ def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
         c_strain=c(model.c_strain), c_mid=c(model.c_mid), A_sg=c(model.sg.A), B_sg=c(model.sg.B[:, 0]),
         C_sg=c(model.sg.C[0]), E_nodes=c(E), G_nodes=c(G), C_rf=c(model.rf.C[0]), D_rf=float(model.rf.D[0, 0]),
         V_z=c(V_z), V_a=c(V_a), V_b=c(V_b), V_z_left=c(V_z_left), V_a_left=V_a_left,
-        r_u=float(model.r_u), r_d=float(model.r_d), G_pa=float(p.G_pa), V_p_limit_V=float(pl.V_p_limit_V),
+        dK=c(dK), db_u=c(dbu), db_d=c(dbd), dc_strain=c(dc), dc_mid=c(dm), r_u=c(ru), r_d=c(rd), q_u=c(qu),
+        q_d=c(qd), G_pa=float(p.G_pa), V_p_limit_V=float(pl.V_p_limit_V),
         M_0_Nmm=float(calib.M_0_Nmm), e_mm=float(calib.e_mm), dir_y=math.cos(th), dir_z=math.sin(th),
         q_per_V=1.0 / (p.G_sg * model.C_y_m),  # eq. 53 with y_b = y / G_sg
         T_s=T, noise_y_V=float(pl.noise_y_V) if noise else 0.0, noise_F_N=float(pl.noise_F_N) if noise else 0.0,
@@ -266,8 +276,8 @@ class Emulator:
 
         Returns Z (2, n_z): per plane ``[x_rf, eta, eta', x_sg]``.
         """
-        A, _, Bd = plane_system(self.model, float(self.profile.evaluate(0.0)))
         F0 = float(self.profile.evaluate(0.0))
+        A, _, Bd = plane_system(self.model, F0)
         th = math.radians(self.calibration.direction_deg)
         Z = np.zeros((2, A.shape[0]))
         for p, dirp in enumerate((math.cos(th), math.sin(th))):
@@ -415,7 +425,8 @@ class Emulator:
         m = self.model
         return {"plant_params": self.config.to_dict(), "plant_params_source": self.config.source,
                 "calibration": self.calibration.to_dict(), "profile": self.profile.describe(),
-                "n_modes_per_plane": m.n_modes, "rk4_substeps": m.substeps(),
+                "n_modes_per_plane": m.n_modes, "truth_modes": list(m.modes), "truth_static_modes": m.residual.n,
+                "truth_convergence": m.convergence, "rk4_substeps": m.substeps(),
                 "mode_frequencies_hz_at_F_x_m": (m.omega_m / (2 * math.pi)).tolist(),
                 "fe_critical_load_N": m.fe_critical_load_N, "C_y_m": m.C_y_m, "G_sg": m.params.G_sg,
                 "f_s_Hz": self.f_s, "delay_samples": m.params.delay_samples,

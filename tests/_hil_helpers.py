@@ -18,13 +18,23 @@ def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: f
     [t_k + s, t_k+1 + s) (0 before t_0 + s), the delay line of the emulator written out directly.
 
     Independent of the emulator's discretisation: F_x(t) is the profile evaluated at every time the
-    solver asks (not linear within a sample), d(t) = (M_0 + e F_x(t)) direction, and the stack
+    solver asks (not linear within a sample), the plant's matrices (with the static response of the
+    modes not integrated) evaluated at that load, d(t) = (M_0 + e F_x(t)) direction, and the stack
     voltage is limited inside the right-hand side. Returns y (n, 2) V and q_true (n, 2) mm at t_k.
     """
     m, cal = emu.model, emu.calibration
     T = 1.0 / m.params.f_s
-    A0, Bu, Bd = plane_system(m, 0.0)
-    A1 = plane_system(m, 1.0)[0] - A0  # A(F) = A0 + F A1 (exactly affine)
+    cache: dict[float, tuple] = {}
+
+    def at(F: float) -> tuple:  # (A, B_d, b_u, r_u) at load F (N), the last few loads kept
+        if F not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            A, _, Bd = plane_system(m, F)
+            b = m.beam_at(F)
+            cache[F] = (A, Bd, b.b_u[0], float(b.r_u[0]), b.c_mid[0], float(b.q_u[0]), float(b.q_d[0]))
+        return cache[F]
+
     nrf, n = m.rf.n, m.n_modes
     v = slice(nrf + n, nrf + 2 * n)
     G_pa, lim = m.params.G_pa, m.plant.V_p_limit_V
@@ -42,16 +52,22 @@ def reference_run(emu: Emulator, u_seq: np.ndarray, rtol: float = 1e-11, atol: f
             d = cal.moment_Nmm(F) * dirp
             Vp_lin = G_pa * (Crf @ z[:nrf] + Drf * u)
             Vp = min(max(Vp_lin, -lim), lim)
-            dz = (A0 + F * A1) @ z + Bd * d
+            A, Bd, b_u, r_u = at(F)[:4]
+            dz = A @ z + Bd * d
             dz[:nrf] += m.rf.B[:, 0] * u
             # the linear system has V_p = G_pa (...) built in: replace it by the limited value
-            dz[v] += m.b_u * (Vp - Vp_lin) + m.b_u * G_pa * Drf * u
-            dz[nrf + 2 * n:] += sg_b * m.r_u * (Vp - Vp_lin) + sg_b * m.r_u * G_pa * Drf * u
+            dz[v] += b_u * (Vp - Vp_lin) + b_u * G_pa * Drf * u
+            dz[nrf + 2 * n:] += sg_b * r_u * (Vp - Vp_lin) + sg_b * r_u * G_pa * Drf * u
             return dz
 
         for k, u in enumerate(u_seq[:, p]):
+            F_k = float(emu.profile.evaluate(k * T))
+            c_mid, q_u, q_d = at(F_k)[4:]
             y[k, p] = m.sg.C[0] @ z[nrf + 2 * n:]
-            q[k, p] = m.c_mid @ z[nrf:nrf + n]
+            i_now = k if delay_shift_s is None else int(math.floor(k - delay_shift_s / T + 1e-9))  # acting at t_k
+            u_now = float(u_seq[i_now, p]) if i_now >= 0 else 0.0
+            Vp_k = min(max(G_pa * (Crf @ z[:nrf] + Drf * u_now), -lim), lim)
+            q[k, p] = c_mid @ z[nrf:nrf + n] + q_u * Vp_k + q_d * cal.moment_Nmm(F_k) * dirp
             if delay_shift_s is None:
                 pieces = [(k * T, (k + 1) * T, float(u))]
             else:  # the output acting at t: u_seq[i] for t_i + s <= t < t_i+1 + s

@@ -86,15 +86,19 @@ def test_initial_state_is_static_and_unforced_run_stays():
 
 def test_truth_model_fidelity_and_limits():
     m = build_truth_model()
-    assert m.n_modes >= 3 and m.omega_m[0] / (2 * np.pi) == pytest.approx(116.8, abs=0.5)  # FE at 2500 N
-    full = build_truth_model(PlantConfig(plant=PlantParams(n_modes=70)))
-    assert full.r_u == 0.0 and full.substeps() > m.substeps()
-    # more modes move the critical load of the reduced model towards the FE one
-    for cfg in (m, full):
-        w2 = scipy.linalg.eigh(cfg.K_g_m, cfg.K_e_m, eigvals_only=True)
-        assert 1.0 / w2.max() >= cfg.fe_critical_load_N * (1 - 1e-9)
-    with pytest.raises(ParameterError, match=r"plant.n_modes.*\[3, 70\].*got 71"):
+    assert m.n_modes >= 2 and m.omega_m[0] / (2 * np.pi) == pytest.approx(116.8, abs=0.5)  # FE at 2500 N
+    full = build_truth_model(PlantConfig(plant=PlantParams(n_modes=m.n_coupled)))
+    assert full.is_full and full.residual.n == 70 - m.n_coupled and full.substeps() > m.substeps()
+    # the static response of the other modes makes the buckling load that of the FE (condensation is
+    # exact at DC): K(F) of the dynamic modes is singular at F_x,cr, for any dynamic basis
+    F_cr = m.fe_critical_load_N
+    for cfg in (m, full, build_truth_model(PlantConfig(plant=PlantParams(n_modes=2)))):
+        lam0 = np.min(np.abs(np.linalg.eigvals(cfg.beam_at(0.0).K[0])))
+        assert np.min(np.abs(np.linalg.eigvals(cfg.beam_at(F_cr).K[0]))) <= 1e-7 * lam0
+    with pytest.raises(ParameterError, match=r"plant.n_modes.*\[2, 36\].*got 71"):
         build_truth_model(PlantConfig(plant=PlantParams(n_modes=71)))
+    with pytest.raises(ParameterError, match=r"plant.n_modes.*got 1"):
+        PlantParams(n_modes=1)
 
 
 def test_shipped_plant_file_equals_defaults():
@@ -104,7 +108,8 @@ def test_shipped_plant_file_equals_defaults():
 @pytest.mark.parametrize("text, match", [
     ("[plant]\nbogus = 1\n", r"unknown parameter.*'plant.bogus'"),
     ("[plant]\nV_p_limit_V = -1\n", r"'plant.V_p_limit_V'.*\(0.0, inf\) V, got -1"),
-    ("[plant]\nn_modes = 2\n", r"'plant.n_modes'.*got 2"),
+    ("[plant]\nn_modes = 1\n", r"'plant.n_modes'.*got 1"),
+    ("[plant]\nn_modes = -1\n", r"'plant.n_modes'.*got -1"),
     ("[other]\nx = 1\n", r"unknown table.*'other'"),
     ("l_b = -3\n", r"'l_b'.*got -3"),
     ("not toml = = 1\n", r"not valid TOML"),

@@ -246,6 +246,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: the name of the truth plant's check in ``beamctl verify`` (its ``checks_passed``)
+TRUTH_CHECK_NAME = "converged truth plant: stability and disk margins"
+
+
 def _truth_margins(art, design, loads_N) -> dict:
     from hil.margins import truth_margins_check
 
@@ -256,8 +260,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     """Register the HIL subcommands, and the truth plant's disk margins as a ``beamctl verify`` check."""
     from synthesis import commands as offline
 
-    if not any(name == "disk margins vs the truth plant" for name, _ in offline.VERIFY_EXTENSIONS):
-        offline.VERIFY_EXTENSIONS.append(("disk margins vs the truth plant", _truth_margins))
+    if not any(name == TRUTH_CHECK_NAME for name, _ in offline.VERIFY_EXTENSIONS):
+        offline.VERIFY_EXTENSIONS.append((TRUTH_CHECK_NAME, _truth_margins))
     _add_emulator(sub)
     _add_calibrate(sub)
     _add_run(sub)

@@ -18,6 +18,7 @@ Not real-time safe (offline analysis).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -25,9 +26,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil._linear import closed_loop_radius, sampled_plane
-from hil.truth import TruthModel, build_truth_model
+from hil.truth import CONVERGENCE, PlantConfig, TruthModel, build_truth_model, load_plant_config, response_error
 
-__all__ = ["disk_margins", "truth_margins_check", "disk_margin_frequencies"]
+__all__ = ["disk_margins", "truth_check", "truth_margins_check", "disk_margin_frequencies", "TRUTH_CHECK_LOADS"]
 
 
 def disk_margin_frequencies(f_s: float) -> NDArray[np.float64]:
@@ -92,15 +93,62 @@ def disk_margins(model: TruthModel, art, loads_N, f_hz: NDArray | None = None) -
     return out
 
 
+#: loads of the truth check: the 5 kHz loop's spectral radius at this many loads over the artifact's range
+TRUTH_CHECK_LOADS = 201
+
+
+def truth_check(art, loads_N, n_loads: int = TRUTH_CHECK_LOADS, config: PlantConfig | None = None) -> dict[str, Any]:
+    """The sampled loop against the converged truth plant on ``n_loads`` loads of the artifact's range,
+    compared with the full FE (every coupled mode dynamic), and disk margins on ``loads_N``.
+
+    Returns ``{"truth": {...}, disk margin keys..., "passed": bool}``: ``passed`` only when the loop is
+    stable at every load (radius < 1) and the truth is converged (:data:`hil.truth.CONVERGENCE`: its
+    basis met the response criterion and its radius is within ``radius_abs`` of the full FE's at every
+    load). One BLAS thread: these are many small matrices (threads only contend on them).
+    """
+    from threadpoolctl import threadpool_limits
+
+    config = config or load_plant_config()
+    with threadpool_limits(1):
+        model = build_truth_model(config)
+        full = build_truth_model(dataclasses.replace(config, plant=dataclasses.replace(config.plant,
+                                                                                         n_modes=model.n_coupled)))
+        loads = np.linspace(art.F_x_min, art.F_x_max, n_loads)
+        r_m = closed_loop_radius(model, art, list(loads))
+        r_full = closed_loop_radius(full, art, list(loads))
+        rad = np.array([r["radius"] for r in r_m])
+        diff = np.abs(rad - np.array([r["radius"] for r in r_full]))
+        k = int(np.argmax(rad))
+        per = disk_margins(model, art, loads_N)
+    if model.convergence.get("chosen_by") == "criterion":
+        response_ok = model.convergence["response_rel"] <= CONVERGENCE.response_rel
+    else:  # a basis fixed by plant.n_modes: measure it
+        response_ok = response_error(model, full) <= CONVERGENCE.response_rel
+    converged = bool(response_ok and diff.max() <= CONVERGENCE.radius_abs)
+    unstable = loads[rad >= 1.0]
+    truth = {"n_modes": model.n_modes, "fe_modes": list(model.modes), "static_modes": model.residual.n,
+             "chosen_by": model.convergence.get("chosen_by"), "response_rel": model.convergence.get("response_rel"),
+             "loads": int(n_loads), "F_x_range_N": [float(loads[0]), float(loads[-1])],
+             "radius_max": float(rad[k]), "worst_load_N": float(loads[k]), "worst_f_hz": r_m[k]["frequency_hz"],
+             "stable": bool(rad.max() < 1.0),
+             "unstable_loads_N": [float(unstable.min()), float(unstable.max())] if len(unstable) else None,
+             "full_fe_n_modes": full.n_modes, "full_fe_radius_max": float(max(r["radius"] for r in r_full)),
+             "radius_abs_diff_max": float(diff.max()), "converged": converged,
+             "criterion": {"response_rel_max": CONVERGENCE.response_rel, "radius_abs_max": CONVERGENCE.radius_abs,
+                           "f_max_hz": 0.5 * model.params.f_s},
+             "plant": config.source}
+    worst = min(per, key=lambda r: r["alpha"])
+    return {"truth": truth, "disk_margin_min": worst["alpha"], "disk_margin_min_load_N": worst["F_x_N"],
+            "disk_margin_min_f_hz": worst["f_hz"], "disk_gain_margin_min_db": worst["gain_margin_db"],
+            "disk_phase_margin_min_deg": worst["phase_margin_deg"], "disk_margins": per,
+            "truth_plant": f"{config.source}: the emulator's plant, converged basis ({model.n_modes} dynamic modes), "
+                           "y plane, sampled with its delay",
+            "passed": bool(truth["stable"] and converged)}
+
+
 def truth_margins_check(art, design, loads_N) -> dict[str, Any]:
-    """``beamctl verify``'s truth-plant section (registered by ``hil.commands``): disk margins on the grid.
+    """``beamctl verify``'s truth-plant section (registered by ``hil.commands``): :func:`truth_check`.
 
     ``design`` is unused: the truth plant is the emulator's default plant file, not the design model.
     """
-    model = build_truth_model()
-    per = disk_margins(model, art, loads_N)
-    worst = min(per, key=lambda r: r["alpha"])
-    return {"disk_margin_min": worst["alpha"], "disk_margin_min_load_N": worst["F_x_N"],
-            "disk_margin_min_f_hz": worst["f_hz"], "disk_gain_margin_min_db": worst["gain_margin_db"],
-            "disk_phase_margin_min_deg": worst["phase_margin_deg"], "disk_margins": per,
-            "truth_plant": "hil/data/plant_default.toml (the emulator's default), y plane, sampled with its delay"}
+    return truth_check(art, loads_N)

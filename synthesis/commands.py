@@ -17,8 +17,9 @@ from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S
 __all__ = ["add_subcommands", "parse_loads", "print_json", "UsageError", "VERIFY_EXTENSIONS"]
 
 #: checks other packages add to ``beamctl verify``: ``(name, f)`` with ``f(artifact, design, loads_N) -> dict``
-#: merged into the report (``hil.commands`` registers the truth plant's disk margins; synthesis never
-#: imports hil, the CLI composes them)
+#: merged into the report; a ``"passed"`` key in it is taken out and and-ed into the report's ``passed``
+#: (listed under ``checks_passed``). ``hil.commands`` registers the truth plant's check (stability against
+#: the converged truth, disk margins); synthesis never imports hil, the CLI composes them
 VERIFY_EXTENSIONS: list[tuple[str, Callable[..., dict]]] = []
 
 
@@ -238,9 +239,15 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     with prog:
         report = verify_artifact(art, design, n_loads=args.loads, analysis_lmi=not args.quick, progress=update)
         loads = [row["load_N"] for row in report["frozen_hinf"]]
+        checks_passed = {"synthesis model": report["passed"]}
         for name, check in VERIFY_EXTENSIONS:
             update(f"{name}", 1.0)
-            report.update(check(art, design, loads))
+            fragment = dict(check(art, design, loads))
+            if "passed" in fragment:
+                checks_passed[name] = bool(fragment.pop("passed"))
+            report.update(fragment)
+        report["checks_passed"] = checks_passed
+        report["passed"] = all(checks_passed.values())
     if report["params_differing_from_artifact"]:
         print(f"warning: checked against parameters that differ from the artifact's recorded ones in "
               f"{', '.join(report['params_differing_from_artifact'])}; pass the artifact's --params file",
@@ -293,6 +300,15 @@ def _print_verify_table(r: dict) -> None:
                   f"{r['disk_margin_min']:.3g} ({r['disk_gain_margin_min_db']:.2f} dB, "
                   f"{r['disk_phase_margin_min_deg']:.1f} deg) at {r['disk_margin_min_load_N']:.0f} N, "
                   f"{r['disk_margin_min_f_hz']:.0f} Hz", "")
+    if "truth" in r:
+        tr = r["truth"]
+        t.add_row(f"stable vs converged truth, 5 kHz ({tr['loads']} loads, {tr['n_modes']} dynamic modes)",
+                  f"rho = {tr['radius_max']:.4f} at {tr['worst_load_N']:.0f} N, {tr['worst_f_hz']:.0f} Hz",
+                  ok(tr["stable"]))
+        t.add_row("truth converged (response; radius vs full FE)",
+                  f"{tr['response_rel']:.2%}; {tr['radius_abs_diff_max']:.1e}" if tr["response_rel"] is not None
+                  else f"{tr['radius_abs_diff_max']:.1e}", ok(tr["converged"]))
+    t.add_row("passed", "", ok(r["passed"]))
     Console().print(t)
 
 

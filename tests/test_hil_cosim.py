@@ -89,7 +89,8 @@ def test_third_mode_frequency_scale_moves_the_third_resonance_only():
     base = build_truth_model()
     cfg = PlantConfig()
     scaled = build_truth_model(dataclasses.replace(cfg, plant=dataclasses.replace(cfg.plant, omega_3_scale=1.1)))
-    assert scaled.omega_m[2] == pytest.approx(1.1 * base.omega_m[2])
+    i3 = base.modes.index(2)  # the third bending mode (FE mode index 2) among the dynamic ones
+    assert scaled.modes == base.modes and scaled.omega_m[i3] == pytest.approx(1.1 * base.omega_m[i3])
     assert scaled.omega_m[0] == base.omega_m[0]
     for F in (337.0, 3000.0):
         p0 = f[np.argmax(np.abs(base.frequency_response_u_to_y(F, f)))]

@@ -50,7 +50,7 @@ from synthesis.params import ModelParams, ParameterError, declare as _p, from_ma
 
 __all__ = ["PlantParams", "PlantConfig", "TruthModel", "BeamAtLoad", "StaticResidual", "build_truth_model",
            "load_plant_config", "DEFAULT_PLANT_PARAMS", "RK4_OMEGA_H_MAX", "CONVERGENCE", "ConvergenceCriterion",
-           "response_error"]
+           "response_error", "criterion_responses", "coupled_modes"]
 
 #: the defaults written out as a commented example file (tests check it equals the defaults)
 DEFAULT_PLANT_PARAMS = Path(__file__).with_name("data") / "plant_default.toml"
@@ -531,6 +531,12 @@ def _chosen_basis(config_json: str) -> tuple[int, float]:
         if err <= CONVERGENCE.response_rel:
             return n, err
     return len(fb.coupled), 0.0
+
+
+def coupled_modes(config: PlantConfig) -> int:
+    """How many modes of a plane couple to the stacks, the imperfection or the gauge: the largest
+    explicit ``plant.n_modes`` (every coupled mode dynamic: the full FE)."""
+    return len(_full_basis(config, build_plane_fe(config.model)).coupled)
 
 
 def build_truth_model(config: PlantConfig | None = None) -> TruthModel:

@@ -56,7 +56,7 @@ def _toml(grid: str = "", base: str = 'experiment = "step"\nduration_s = 0.6\n',
      r"normal needs mean, std; missing std"),
     (_toml("") + '[monte_carlo]\nn = 0\n[monte_carlo.parameters]\n"plant.Theta" = { dist = "normal", mean = 1, '
                  'std = 1 }\n', r"monte_carlo.n: expected an integer in \[1, "),
-    (_toml('"plant.n_modes" = [4, 200]\n'), r"plant.n_modes = 200 exceeds the 70 DOFs of a plane"),
+    (_toml('"plant.n_modes" = [4, 200]\n'), r"plant.n_modes = 200 exceeds the 36 modes of a plane"),
     (_toml('"plant.f_s" = [4000.0]\n'), r"controller 'default' runs at Ts = 0.0002 s, the plant samples at 1/f_s = 0.00025 s"),
     (_toml('"plant.seed" = [1, 2]\n', extra='noise_seeds = "per_case"\n'), r"plant.seed: per-case noise seeds replace it"),
     (_toml("").replace('name = "t"', 'name = "lab/run 1"'), r"campaign.name: expected letters, digits.*got 'lab/run 1'"),

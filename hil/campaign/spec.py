@@ -470,11 +470,11 @@ def parse_spec(data: dict[str, Any], source: Path | None = None) -> CampaignSpec
 
 def _check_cases(spec: CampaignSpec, rel_to: Path | None) -> None:
     """Every case runnable as far as can be told without running it: drawn values in range (a normal can
-    leave it), a valid plant (ranges that depend on each other), modes within the FE model's DOFs, the
+    leave it), a valid plant (ranges that depend on each other), modes within the coupled ones, the
     controllers' sample time equal to the plant's 1/f_s. Raises naming the first case that is not."""
     from hil.campaign.case import plant_config_for
     from rt_core.artifact import ArtifactError, ControllerArtifact
-    from synthesis.model.fe import build_plane_fe
+    from hil.truth import coupled_modes
 
     plant_text = spec.plant_params.read_text(encoding="utf-8") if spec.plant_params is not None else None
     Ts: dict[str, float] = {}
@@ -496,11 +496,12 @@ def _check_cases(spec: CampaignSpec, rel_to: Path | None) -> None:
         except ParameterError as exc:
             raise CampaignError(f"{where}: {exc}") from None
         ne = cfg.model.n_elements
-        if ne not in dofs:
-            dofs[ne] = build_plane_fe(cfg.model).n_dof
+        if ne not in dofs:  # the modes that couple to an input or output: a matter of the mesh's symmetry
+            dofs[ne] = coupled_modes(cfg)
         if cfg.plant.n_modes > dofs[ne]:
-            raise CampaignError(f"{where}: plant.n_modes = {cfg.plant.n_modes} exceeds the {dofs[ne]} DOFs of a plane "
-                                f"with n_elements = {ne}")
+            raise CampaignError(f"{where}: plant.n_modes = {cfg.plant.n_modes} exceeds the {dofs[ne]} modes of a plane "
+                                f"that couple to the stacks, the imperfection or the gauge (n_elements = {ne}); "
+                                f"0 chooses the converged basis")
         mode = case["params"].get("mode", spec.mode)
         ctrl = case["params"].get("controller", spec.controller)
         if mode == "active" and abs(Ts[ctrl] * cfg.model.f_s - 1.0) > 1e-9:

@@ -9,9 +9,11 @@ computed from the files.
 - ramp: 337 N at 20 N/s up to F_x,max; stops at |q| > 0.5 mm (q from strains, eq. 53), after
   ``SAT_HOLD_S`` of continuous actuator saturation, or at F_x,max. F_x,p (passive) and F_x,a
   (active) are the loads at the stop.
-- step: the fitted step profile for 2.5 s; Table 2: the mean q_1,y before the step
-  (``TABLE2_BEFORE_S``), the q_1,y of largest magnitude around the peak (``TABLE2_PEAK_S``) and the
-  mean after 1.5 s (``TABLE2_AFTER_S``).
+- step: the fitted step profile for 2.5 s, after ``hil.profiles.STEP_SETTLE_S`` of closed loop at
+  1500 N (as in the paper, where the loop was closed long before the step); Table 2: the mean q_1,y
+  before the step (``TABLE2_BEFORE_S``), the q_1,y of largest magnitude around the peak
+  (``TABLE2_PEAK_S``) and the mean after 1.5 s (``TABLE2_AFTER_S``), times on the paper's axis (the
+  recording's ``t_s`` minus the profile's ``t_origin_s``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ Q_STOP_MM = 0.5
 #: ramp stop: continuous actuator saturation for this long ends the active run (the paper stopped at
 #: voltage saturation); 0.1 s is 500 samples and ~10 periods of the first mode near F_x,cr
 SAT_HOLD_S = 0.1
-#: Table 2 windows (s): before the step, around the peak, after settling
+#: Table 2 windows (s, on the paper's axis: the step at 0.27 s): before the step, around the peak, after settling
 TABLE2_BEFORE_S = (0.1, 0.27)
 TABLE2_PEAK_S = (0.27, 1.0)
 TABLE2_AFTER_S = (1.5, 2.5)
@@ -447,8 +449,16 @@ def _follow(proc: subprocess.Popen, progress) -> dict:
 
 # ----------------------------------------------------------------------------------------------- summary
 
+def t_origin_s(run) -> float:
+    """Where the paper's t = 0 lies on a recording's time axis (s): the profile's settle (0 before it existed)."""
+    prof = run.attrs.get("profile")
+    if isinstance(prof, str):
+        prof = json.loads(prof)
+    return float((prof or {}).get("t_origin_s", 0.0) or 0.0)
+
+
 def _window(run, lo: float, hi: float) -> np.ndarray:
-    t = run["t_s"]
+    t = run["t_s"] - t_origin_s(run)
     return (t >= lo) & (t <= hi)
 
 
@@ -507,10 +517,12 @@ def step_metrics(source) -> dict[str, Any]:
     if not (b.any() and pk.any() and a.any()):
         return {"table2": None, "rows": run.n_rows}
     i = int(np.argmax(np.abs(np.where(pk, qy, 0.0))))
-    F = run["F_x_N"]
+    F = np.where(_window(run, 0.0, np.inf), run["F_x_N"], -np.inf)  # from the paper's t = 0 on
+    t0 = t_origin_s(run)
     return {**_schedule_rate(run),
-            "table2": [float(np.mean(qy[b])), float(qy[i]), float(np.mean(qy[a]))], "t_peak_s": float(run["t_s"][i]),
-            "F_x_peak_N": float(np.max(F)), "t_F_x_peak_s": float(run["t_s"][int(np.argmax(F))]),
+            "table2": [float(np.mean(qy[b])), float(qy[i]), float(np.mean(qy[a]))],
+            "t_peak_s": float(run["t_s"][i] - t0), "F_x_peak_N": float(np.max(F)),
+            "t_F_x_peak_s": float(run["t_s"][int(np.argmax(F))] - t0), "t_origin_s": t0,
             "after_abs_max_mm": float(np.max(np.abs(qy[a]))), "rows": run.n_rows}
 
 

@@ -61,19 +61,29 @@ def write_figures(files: dict[str, Path], out_dir: Path) -> list[Path]:
     if step:
         fig, ax = plt.subplots(figsize=(6, 4))
         for m, r in step.items():
-            ax.plot(r["t_s"], r["F_x_meas_N"], label=f"{m} (load cell)", **_STYLE[m])
+            t, keep = _paper_time(r)
+            ax.plot(t[keep], r["F_x_meas_N"][keep], label=f"{m} (load cell)", **_STYLE[m])
         ax.set(xlabel="t (s)", ylabel="F_x (N)", title="Fig. 9a: step load F_x(t)")
         ax.legend()
         ax.grid(alpha=0.3)
         written.append(_save(fig, out_dir / "fig9a_Fx_vs_t.png"))
         fig, ax = plt.subplots(figsize=(6, 4))
         for m, r in step.items():
-            ax.plot(r["t_s"], r["q_mm"][:, 0], label=m, **_STYLE[m])
+            t, keep = _paper_time(r)
+            ax.plot(t[keep], r["q_mm"][keep, 0], label=m, **_STYLE[m])
         ax.set(xlabel="t (s)", ylabel="q_1,y (mm)", title="Fig. 9b: step, q_1,y(t)")
         ax.legend()
         ax.grid(alpha=0.3)
         written.append(_save(fig, out_dir / "fig9b_qy_vs_t.png"))
     return written
+
+
+def _paper_time(run):
+    """The run's times on the paper's axis (the settle before the step cut off): (t, mask)."""
+    from hil.experiments import t_origin_s
+
+    t = run["t_s"] - t_origin_s(run)
+    return t, t >= 0.0
 
 
 def _save(fig, path: Path) -> Path:

@@ -11,6 +11,10 @@ sample; :meth:`LoadProfile.evaluate` is the numpy statement of the same formulas
   0.3 s) and inside ``SETTLE_BAND`` of the step by 1.5 s. The two shape numbers give the natural
   frequency and damping in closed form (:func:`step_profile`); the fitted peak is then 2550 N: a
   second-order response that settles by 1.5 s cannot overshoot by the 100 % that 2600 N would need.
+  The experiment's step (``parse_profile("step")``) holds F0 for ``STEP_SETTLE_S`` first, with the
+  loop closed: in the paper the active beam was in closed loop long before the step, so the record
+  before it holds no transient of closing the loop. Its times are on the paper's axis shifted by
+  that settle (``LoadProfile.t_origin_s``): the step comes at t_origin + 0.27 s.
 - ``table``: a CSV file of ``t, F_x`` (s, N), linear interpolation, held after the last row.
 """
 
@@ -39,6 +43,10 @@ STEP_F1_N = 2050.0
 STEP_T_S = 0.27
 STEP_T_PEAK_S = 0.30
 STEP_T_SETTLED_S = 1.5
+#: s of F0 with the loop closed before the experiment's step (its t = 0): the integrator's transient of
+#: closing the loop on the imperfect beam (0.03 mm at 1500 N) is over by then (measured: |mean q| < 1e-4 mm
+#: after 1.5 s of closed loop)
+STEP_SETTLE_S = 2.0
 #: the step load is "settled" when inside this fraction of the step (2 %: the usual settling band)
 SETTLE_BAND = 0.02
 #: largest accepted load in a profile, N (the rig's lever reaches about 5000 N; margin for tests)
@@ -63,6 +71,8 @@ class LoadProfile:
     F_N: NDArray[np.float64] = field(default_factory=lambda: np.zeros(1), repr=False)
     duration_s: float = math.inf
     source: str = ""
+    #: s, where the paper's t = 0 lies on the run's time axis (the step's settle before it; 0 otherwise)
+    t_origin_s: float = 0.0
 
     @property
     def code(self) -> int:
@@ -93,7 +103,7 @@ class LoadProfile:
     def describe(self) -> dict:
         """JSON-serialisable description (for the recording's attributes)."""
         d = {"kind": self.kind, "params": list(self.params), "duration_s": None if math.isinf(self.duration_s)
-             else self.duration_s, "source": self.source}
+             else self.duration_s, "source": self.source, "t_origin_s": self.t_origin_s}
         if self.kind == "table":
             d["rows"] = int(len(self.t_s))
         return d
@@ -121,12 +131,15 @@ def ramp_profile(F0_N: float = RAMP_F0_N, rate_N_per_s: float = RAMP_RATE_N_PER_
 
 def step_profile(F0_N: float = STEP_F0_N, F1_N: float = STEP_F1_N, t_step_s: float = STEP_T_S,
                  t_peak_s: float = STEP_T_PEAK_S, t_settled_s: float = STEP_T_SETTLED_S,
-                 duration_s: float = 2.5) -> LoadProfile:
+                 duration_s: float = 2.5, settle_s: float = 0.0) -> LoadProfile:
     """Second-order step from F0 to F1 (N) at ``t_step``, peak at ``t_peak``, inside SETTLE_BAND at ``t_settled``.
 
     Closed-form fit: the damped period gives ``omega_d = pi / (t_peak - t_step)``, the envelope
-    ``exp(-zeta omega_n (t_settled - t_step)) = SETTLE_BAND`` gives ``zeta omega_n``.
+    ``exp(-zeta omega_n (t_settled - t_step)) = SETTLE_BAND`` gives ``zeta omega_n``. ``settle_s`` (s)
+    of F0 come first: every time above is then ``settle_s`` later on the run's axis and
+    ``t_origin_s = settle_s``.
     """
+    settle = _finite("settle_s", settle_s, 0.0, 1e4)
     F0 = _finite("F0_N", F0_N, 0.0, F_MAX_ACCEPTED_N)
     F1 = _finite("F1_N", F1_N, 0.0, F_MAX_ACCEPTED_N)
     ts = _finite("t_step_s", t_step_s, 0.0, 1e4)
@@ -135,8 +148,8 @@ def step_profile(F0_N: float = STEP_F0_N, F1_N: float = STEP_F1_N, t_step_s: flo
     wd = math.pi / (tp - ts)
     sigma = -math.log(SETTLE_BAND) / (tset - ts)
     wn = math.hypot(wd, sigma)
-    return LoadProfile("step", (F0, F1, ts, wn, sigma / wn), duration_s=_finite("duration_s", duration_s, 0.0, 1e6),
-                       source="step")
+    return LoadProfile("step", (F0, F1, ts + settle, wn, sigma / wn),
+                       duration_s=_finite("duration_s", duration_s, 0.0, 1e6) + settle, source="step", t_origin_s=settle)
 
 
 def table_profile(path: str | Path) -> LoadProfile:
@@ -208,7 +221,7 @@ def parse_profile(spec: str | None, F_end_N: float = 5000.0) -> LoadProfile:
             return ramp_profile(*(nums + defaults[len(nums):]))
         if nums:
             raise ProfileError(f"profile {spec!r}: the step profile takes no numbers (the paper's shape)")
-        return step_profile()
+        return step_profile(settle_s=STEP_SETTLE_S)
     if spec.endswith(".csv") or Path(spec).is_file():
         return table_profile(spec)
     raise ProfileError(f"profile {spec!r}: expected constant[:F0], ramp[:F0[:rate[:F_end]]], step or a CSV file")

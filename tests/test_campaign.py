@@ -149,7 +149,11 @@ def test_one_case_in_process_gives_the_run_summary_metrics(tmp_path):
     case = spec.cases()[0]
     row = run_case(case, spec.assets())
     assert row["status"] == "done", row.get("traceback")
-    assert row["rows"] == 12500 and len(row["table2"]) == 3 and row["stable"] in (True, False)
+    from hil.profiles import STEP_SETTLE_S
+
+    # the settle with the loop closed, then the paper's 2.5 s
+    assert row["rows"] == round((STEP_SETTLE_S + 2.5) * 5000) and len(row["table2"]) == 3
+    assert row["stable"] in (True, False)
     assert abs(row["effective_delay_samples"] - 2.0) <= 0.5 / 8 and row["spectral_radius"] > 0
     assert row["V_p_peak_V"] > 0 and row["misses"] == 0
 

@@ -197,7 +197,10 @@ def test_a_segmented_controller_runs_over_ipc_and_its_outputs_replay_from_the_re
     # crosses from the first into the second, so a wrong segment choice would show in u
     art = random_artifact(8, seed=4, u_limit_V=2.5, n_segments=3)
     path = art.save(tmp_path / "seg.npz")
-    o = run_one(RunSpec("step", "active", tmp_path / "run", transport="ipc", controller=path, duration_s=SHORT_S))
+    from hil.profiles import STEP_SETTLE_S  # the step comes after the closed loop's settle
+
+    o = run_one(RunSpec("step", "active", tmp_path / "run", transport="ipc", controller=path,
+                        duration_s=STEP_SETTLE_S + SHORT_S))
     d = read_run(o.path).data
     F = d["F_x_meas_N"].astype(float)
     from rt_core.kernel import DEFAULT_SCHED_LOWPASS_HZ, schedule_alpha, schedule_filter_reference

@@ -66,3 +66,21 @@ def test_the_shipped_loop_on_the_converged_truth_is_the_loop_on_the_full_fe(mode
     r_m = np.array([r["radius"] for r in closed_loop_radius(m, art, loads)])
     r_full = np.array([r["radius"] for r in closed_loop_radius(full, art, loads)])
     assert np.max(np.abs(r_m - r_full)) <= CONVERGENCE.radius_abs  # measured 7e-7 on 200 loads
+
+
+def test_verify_refuses_a_loop_that_is_unstable_only_against_the_converged_truth(capsys):
+    # the top two segments of the default controller shipped until 2026-12: the design model (continuous
+    # and sampled) finds the loop stable, the converged truth (and the full FE) unstable from ~4216 N
+    import json
+
+    from hil.cli import main as beamctl
+    from hil.commands import TRUTH_CHECK_NAME
+
+    assert beamctl(["verify", "tests/data/controller_unstable_on_truth.npz", "--quick", "--loads", "8", "--json"]) == 1
+    r = json.loads(capsys.readouterr().out)
+    assert r["stable_continuous"] and r["stable_discrete"]  # what the design model says
+    tr = r["truth"]
+    assert r["checks_passed"][TRUTH_CHECK_NAME] is False and not r["passed"]
+    assert tr["converged"] and not tr["stable"] and tr["loads"] >= 200
+    assert tr["radius_max"] > 1.005 and 4150.0 < tr["unstable_loads_N"][0] < 4250.0  # measured 1.0078, 4216 N
+    assert tr["full_fe_n_modes"] == 36 and tr["radius_abs_diff_max"] <= CONVERGENCE.radius_abs

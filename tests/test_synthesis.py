@@ -418,14 +418,29 @@ def test_shipped_default_artifact_records_the_default_synthesis():
     assert shipped.meta["params"]["design_model_fit"] == 1 == ModelParams().design_model_fit
 
 
+#: the shipped default against `beamctl synthesize` on the defaults: the frozen controller responses agree
+#: to this (relative, 2-norm of the 2x2 response) at REPRO_LOADS x REPRO_FREQS; bit-identical where the solver
+#: and BLAS allow (one thread: the dense interior-point solver is deterministic)
+REPRO_RESPONSE_RTOL = 1e-3
+REPRO_LOADS, REPRO_FREQS = 12, 40
+
+
 @pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
                     reason="the default synthesis takes ~1.5 min; set BEAMCTL_FULL_TESTS=1")
 def test_shipped_default_artifact_is_reproduced_by_synthesize(design):
+    # one route: what `beamctl synthesize` writes on the defaults is the shipped file
     res = synthesize(design)
+    art, _ = build_artifact(res, design)
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
     assert shipped.gamma == pytest.approx(res.gamma, rel=GAMMA_REPRO_RTOL)
-    assert shipped.n_states == 2 * (res.order + 1)  # K' and the integrator, per channel
-    assert all(np.min(np.abs(shipped.knots - F)) < 1e-9 for F in res.schedule_knots)
+    assert shipped.n_states == art.n_states and np.allclose(shipped.knots, art.knots, rtol=0, atol=1e-9)
+    w = 2 * np.pi * np.geomspace(0.1, 2500.0, REPRO_FREQS)
+    worst = 0.0
+    for F in np.linspace(shipped.F_x_min, shipped.F_x_max, REPRO_LOADS):
+        H0, H1 = freqresp(*shipped.continuous_at(F), w), freqresp(*art.continuous_at(F), w)
+        rel = np.linalg.norm(H1 - H0, ord=2, axis=(1, 2)) / np.linalg.norm(H0, ord=2, axis=(1, 2))
+        worst = max(worst, float(rel.max()))
+    assert worst <= REPRO_RESPONSE_RTOL, worst
 
 
 def test_verify_rejects_a_destabilising_controller(tmp_path, quadratic_design, result):

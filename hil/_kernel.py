@@ -74,7 +74,7 @@ D_STATUS, D_RTT, D_COMP = range(3)
 DELAY_ROWS = 16
 
 #: the exact path is used while the stack voltage stays below this fraction of the limit at every stage
-#: node of the sample (2N+1 nodes, 11.1 us apart at N = 9; one dot product each). The filter output is
+#: node of the sample (2N+1 nodes, 3.0 us apart at N = 33; one dot product each). The filter output is
 #: band-limited to ~2.2 kHz: between nodes 1/41 of that period apart a sinusoid of amplitude A rises at
 #: most A (1 - cos(pi/41)) = 0.003 A above the larger node value (measured with random bang-bang
 #: outputs: at most 0.55 %), inside the remaining 1 %

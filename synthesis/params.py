@@ -110,7 +110,7 @@ def from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
 class ModelParams:
     """Mechanical and electrical parameters of the beam-column plant (sections 2 and 3).
 
-    Defaults are the paper's values, except ``F_x_max`` (4300 N, docs/synthesis.md) and the values
+    Defaults are the paper's values, except ``F_x_max`` (3900 N, docs/synthesis.md) and the values
     the paper does not give (marked "our choice"). Construct with keywords or from a mapping/TOML
     (:meth:`from_dict`, :func:`load_params`); every value is validated on construction.
     """
@@ -154,9 +154,11 @@ class ModelParams:
     # --- loads (sections 2, 3.2) ---
     F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
     F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")
-    F_x_max: float = declare(4300.0, "N", 0.0, lo_open=True,
+    F_x_max: float = declare(3900.0, "N", 0.0, lo_open=True,
                              doc="upper vertex of the axial load range (the paper: 5000 N, the rig's maximum; "
-                                 "the design default is 4300 N = 1.12 F_x,cr, docs/synthesis.md \"Design range\"; "
+                                 "the design default is 3900 N = 1.02 F_x,cr, the largest range whose loop is stable "
+                                 "against the converged truth plant at every load, also with zeta_3 halved and "
+                                 "1.0-2.5 samples of delay: docs/synthesis.md \"Design range\"; "
                                  "the emulator's plant file keeps 5000 N as the ramp's end)")
     # --- electrical components (section 3.3) ---
     G_pa: float = declare(30.0, "V/V", 0.0, lo_open=True, doc="piezo amplifier gain")

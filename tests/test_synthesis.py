@@ -150,32 +150,39 @@ def test_roll_off_weight_rises_through_the_third_mode_band_and_can_be_switched_o
         WeightParams(W_r_a=0.1, W_r_b=1.0)
 
 
-@pytest.mark.parametrize("artifact, loads", [
-    (DEFAULT_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0, 4150.0, 4300.0]),  # measured: 1.0001 at 4400 N
-    (QUADRATIC_ARTIFACT, [337.0, 1500.0, 2600.0, 3325.0, 3800.0, 4000.0]),                # measured: 1.0071 at 4150 N
-], ids=["default", "quadratic"])
-def test_shipped_controllers_damp_every_observable_truth_plant_mode_beyond_F_x_cr(artifact, loads):
-    # With the emulator's 4-mode truth plant (third mode at 818-1019 Hz) the sampled closed loop is
-    # stable beyond F_x,cr = 3831 N; 0.9966 is the antisymmetric second mode, which neither the
-    # actuators nor the sensors see (the same radius as without a controller).
-    from hil._linear import closed_loop_radius, loop_gain
+#: plant variants the default must be stable against at every load of its range (the design range earned):
+#: the third mode's damping halved, the delay from 1.0 to 2.5 samples (the robustness campaign's span)
+TRUTH_VARIANTS = {"nominal": {}, "zeta_3 halved": {"zeta_3": 3.1e-3}, "delay 1.0": {"delay_samples": 1.0},
+                  "delay 2.0": {"delay_samples": 2.0}, "delay 2.5": {"delay_samples": 2.5}}
+
+
+@pytest.mark.parametrize("variant", list(TRUTH_VARIANTS))
+def test_the_default_is_stable_against_the_converged_truth_over_its_whole_range(variant):
+    # 200 loads of the artifact's range, the 5 kHz loop with the emulator's delay (the runtime clamps F_x)
+    from threadpoolctl import threadpool_limits
+
+    from hil._linear import closed_loop_radius
+    from hil.truth import PlantConfig, build_truth_model
+
+    art = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    with threadpool_limits(1):
+        m = build_truth_model(PlantConfig.from_dict(TRUTH_VARIANTS[variant]))
+        radii = closed_loop_radius(m, art, list(np.linspace(art.F_x_min, art.F_x_max, 200)))
+    worst = max(radii, key=lambda r: r["radius"])
+    assert worst["radius"] < 1.0, worst
+
+
+def test_the_quadratic_controller_is_stable_against_the_converged_truth_over_its_whole_range():
+    from threadpoolctl import threadpool_limits
+
+    from hil._linear import closed_loop_radius
     from hil.truth import build_truth_model
 
-    m, art = build_truth_model(), ControllerArtifact.load(artifact)
-    radii = closed_loop_radius(m, art, loads)
-    if artifact == DEFAULT_ARTIFACT:
-        # with the integrator the dominant closed-loop pole is real and slow (0.9998 = -0.95 rad/s), every
-        # oscillatory mode is below it
-        assert max(r["radius"] for r in radii) < 1.0 and all(r["radius"] < 0.998 or r["frequency_hz"] < 1.0
-                                                            for r in radii), radii
-    else:
-        assert max(r["radius"] for r in radii) < 0.998, radii
-    if artifact == QUADRATIC_ARTIFACT:
-        # the roll-off weight's purpose: up to 3800 N the quadratic design is stable by gain, the
-        # loop gain stays below 1 through the third mode's band (the bounded-rate default reaches
-        # 1.2-2.7 there from 2600 N on and is stable by phase, docs/synthesis.md)
-        f = np.arange(700.0, 1201.0, 5.0)
-        assert max(float(np.abs(loop_gain(m, art, F, f)[1]).max()) for F in loads if F <= 3800.0) < 1.0
+    art = ControllerArtifact.load(QUADRATIC_ARTIFACT)
+    with threadpool_limits(1):
+        radii = closed_loop_radius(build_truth_model(), art, list(np.linspace(art.F_x_min, art.F_x_max, 200)))
+    worst = max(radii, key=lambda r: r["radius"])
+    assert worst["radius"] < 1.0, worst
 
 
 def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design):

@@ -133,7 +133,7 @@ def build_modal_model(p: ModelParams, fe: PlaneFE | None = None) -> ModalModel:
             raise ParameterError("parameter 'design_model_fit': 1 (fitted to the FE response) needs design_modes = 1, "
                                  f"got design_modes = {p.design_modes}; set design_model_fit = 0 (the paper's projection) "
                                  "to use design_modes = 2")
-        mm = fit_to_fe_response(mm, fe)[0]
+        mm = fit_to_fe_response(mm, fe, design_top_N=p.F_x_max)[0]
     return mm
 
 
@@ -145,18 +145,23 @@ FIT_FREQUENCIES_HZ = (0.0, 20.0, 50.0, 80.0, 100.0, 120.0, 150.0, 200.0, 250.0, 
 FIT_REFERENCE_F_X_CR_N = 3831.1721268195333
 
 
-def fit_loads_N(fe: PlaneFE) -> NDArray[np.float64]:
-    """The loads of :func:`fit_to_fe_response` for this FE model: ``FIT_LOADS_N`` scaled by its F_x,cr.
+def fit_loads_N(fe: PlaneFE, design_top_N: float | None = None) -> NDArray[np.float64]:
+    """The loads of :func:`fit_to_fe_response` for this FE model: ``FIT_LOADS_N`` scaled by its F_x,cr,
+    and the design range's top ``design_top_N`` (N) when it lies above them.
 
     Another geometry buckles elsewhere (a 600 mm beam at ~2260 N); unscaled, the fit would match
-    buckled responses. Within 1e-6 of the paper beam's F_x,cr the listed loads are kept exactly.
+    buckled responses. Within 1e-6 of the paper beam's F_x,cr the listed loads are kept exactly. The
+    top of the design range is where the loop has the least margin (beyond F_x,cr, open-loop unstable):
+    a fit that stops below it leaves the model's gain there 20-40 % off the FE's (measured at 4000-4300 N
+    with the fit to 3700 N), which the controller pays for with stability.
     """
     from synthesis.model.analysis import fe_critical_load  # analysis imports this module
 
     ratio = fe_critical_load(fe) / FIT_REFERENCE_F_X_CR_N
-    if not math.isfinite(ratio) or abs(ratio - 1.0) < 1e-6:
-        return np.array(FIT_LOADS_N)
-    return np.array(FIT_LOADS_N) * ratio
+    loads = np.array(FIT_LOADS_N) if (not math.isfinite(ratio) or abs(ratio - 1.0) < 1e-6) else np.array(FIT_LOADS_N) * ratio
+    if design_top_N is not None and design_top_N > loads[-1]:
+        loads = np.append(loads, float(design_top_N))
+    return loads
 
 
 def fe_strain_response(fe: PlaneFE, F_x: float, f_hz, B: NDArray[np.float64]) -> NDArray[np.complex128]:
@@ -166,7 +171,7 @@ def fe_strain_response(fe: PlaneFE, F_x: float, f_hz, B: NDArray[np.float64]) ->
                      for w in 2 * np.pi * np.asarray(f_hz, dtype=float)])
 
 
-def fit_to_fe_response(mm: ModalModel, fe: PlaneFE) -> tuple[ModalModel, dict]:
+def fit_to_fe_response(mm: ModalModel, fe: PlaneFE, design_top_N: float | None = None) -> tuple[ModalModel, dict]:
     """The one-mode model with K_e,m, K_g,m, B_u,m, B_d,m, D_u,b, D_d,b fitted to the FE response.
 
     Why: the projection at F_x,m with the elastic static correction (eq. 15/16) is exact at F_x = 0
@@ -175,7 +180,8 @@ def fit_to_fe_response(mm: ModalModel, fe: PlaneFE) -> tuple[ModalModel, dict]:
     gain at 100-150 Hz is 1.07-1.26x the model's, which a controller tuned to the model pays for with
     stability. Six scale factors on those parameters (M_m, D_zeta,m and C_y,m keep the projection's
     values, so q from strains, eq. 53, is unchanged) minimise the log-magnitude error against the
-    FE at :func:`fit_loads_N` x ``FIT_FREQUENCIES_HZ`` (both inputs). The form stays
+    FE at :func:`fit_loads_N` (with the design range's top ``design_top_N``) x ``FIT_FREQUENCIES_HZ``
+    (both inputs). The form stays
     ``A(F_x) = A_e + F_x A_g`` with constant input and output matrices.
 
     Returns the fitted model and ``{"scale": the six factors, "rms_log_error": fitted,
@@ -183,7 +189,7 @@ def fit_to_fe_response(mm: ModalModel, fe: PlaneFE) -> tuple[ModalModel, dict]:
     """
     import scipy.optimize
 
-    F = fit_loads_N(fe)
+    F = fit_loads_N(fe, design_top_N)
     w = 2 * np.pi * np.array(FIT_FREQUENCIES_HZ)
     target = {"u": np.array([fe_strain_response(fe, Fi, FIT_FREQUENCIES_HZ, fe.B_u0[:, 0]) for Fi in F]),
               "d": np.array([fe_strain_response(fe, Fi, FIT_FREQUENCIES_HZ, fe.B_d0[:, 0]) for Fi in F])}

@@ -278,7 +278,8 @@ def test_design_model_fitted_to_the_fe_response_is_closer_to_it_than_the_project
     from synthesis.model.modal import FIT_FREQUENCIES_HZ, fe_strain_response, fit_to_fe_response
 
     p, fe, modal = paper
-    fitted, info = fit_to_fe_response(modal, fe)
+    fitted, info = fit_to_fe_response(modal, fe, design_top_N=p.F_x_max)  # fitted up to the design range's top
+    assert info["loads_N"][-1] == p.F_x_max
     assert info["rms_log_error"] < 0.8 * info["rms_log_error_projection"]  # measured: 0.144 against 0.198
     assert fitted.C_y_m == modal.C_y_m and fitted.M_m == modal.M_m  # q from strains (eq. 53) unchanged
     via_params = build_modal_model(p.replace(design_model_fit=1), fe)

@@ -198,12 +198,13 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
     fields = {k: getattr(quadratic, k) for k in quadratic.__dataclass_fields__ if k != "sha256"}
     predating = ControllerArtifact(**{**fields, "meta": {**quadratic.meta, "params": params}})
-    assert params_differing(predating, quadratic_design) == []
+    # the shipped quadratic is on the FE-fitted model (1): without the key it reads as the projection (0)
+    assert params_differing(predating, quadratic_design) == ["design_model_fit"]
     assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
     # an artifact that records no parameters at all predates design_model_fit too
     bare = ControllerArtifact(**{**fields, "meta": {k: v for k, v in quadratic.meta.items() if k != "params"}})
     assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
-    assert params_differing(bare, quadratic_design) == []
+    assert params_differing(bare, quadratic_design) == ["design_model_fit"]
 
 
 def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
@@ -312,7 +313,9 @@ def test_polytopic_gamma_is_never_below_the_vertex_gammas(quadratic_design, resu
 def test_synthesis_result_invariants(result):
     assert result.status in ("optimal", "verified_inaccurate")
     assert all(k.residual < 0 for k in result.controllers)      # vertex BRLs hold a posteriori
-    assert result.gamma == pytest.approx(result.options.backoff * result.gamma_bisection)
+    # the design level: the back-off asked for, or the 1.5 fallback when its controller LMI failed
+    assert result.backoff_used in (result.options.backoff, 1.5)
+    assert result.gamma == pytest.approx(result.backoff_used * result.gamma_bisection)
     assert result.order == result.design_order
     assert result.sigma_RS[0] >= result.options.alpha * (1 - 1e-6)  # R S >= alpha^2 enforced
     assert np.isfinite(result.cond_I_minus_XY) and result.cond_I_minus_XY < 1e10

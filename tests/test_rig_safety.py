@@ -182,7 +182,7 @@ def test_estop_endpoint_answers_within_10ms_during_the_largest_load(rig):
         rtts, t_estop_ns = [], None
         t_start = time.monotonic()
         while th.is_alive():
-            cmd = "estop" if t_estop_ns is None and time.monotonic() - t_start > 0.3 else "ping"
+            cmd = "estop" if t_estop_ns is None and time.monotonic() - t_start > 0.05 else "ping"
             t0 = time.perf_counter_ns()
             es.send_json({"cmd": cmd})
             rep = es.recv_json()

@@ -209,10 +209,17 @@ def print_summary(summary: dict[str, Any]) -> None:
     for name, run in summary["runs"].items():
         lc = run.get("linear_closed_loop")
         if lc:
-            worst = max(lc, key=lambda r: r["radius"])
-            verdict = "stable" if worst["radius"] < 1.0 else f"UNSTABLE (dominant {worst['frequency_hz']:.0f} Hz)"
-            con.print(f"{name}: linear closed loop with the truth plant, largest spectral radius "
-                      f"{worst['radius']:.4f} at {worst['F_x_N']:.0f} N: {verdict}")
+            inside = [r for r in lc if r.get("in_design_range", True)]
+            beyond = [r for r in lc if not r.get("in_design_range", True)]
+            if inside:
+                worst = max(inside, key=lambda r: r["radius"])
+                verdict = "stable" if worst["radius"] < 1.0 else f"UNSTABLE (dominant {worst['frequency_hz']:.0f} Hz)"
+                con.print(f"{name}: linear closed loop with the truth plant over the controller's range, largest "
+                          f"spectral radius {worst['radius']:.4f} at {worst['F_x_N']:.0f} N: {verdict}")
+            for r in beyond:
+                state = "stable" if r["radius"] < 1.0 else "unstable"
+                con.print(f"{name}: at {r['F_x_N']:.0f} N, beyond the controller's range (the runtime clamps F_x): "
+                          f"spectral radius {r['radius']:.4f}, {state}")
     if "wall_time_s" in summary:
         con.print(f"wall time {summary['wall_time_s']:.0f} s; output in {summary['out']}")
 

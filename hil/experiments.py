@@ -368,13 +368,17 @@ def _run_cosim(spec: RunSpec, config, ctrl, profile: str, attrs: dict, q_stop: f
 
 
 def linear_check(spec: RunSpec, config) -> list[dict]:
-    """Closed-loop spectral radius of truth plant and controller at frozen loads (see hil._linear)."""
+    """Closed-loop spectral radius of truth plant and controller at frozen loads (see hil._linear), each
+    with ``in_design_range``: the load lies in the controller's [F_x_min, F_x_max]."""
     from hil._linear import closed_loop_radius
     from hil.truth import build_truth_model
     from rt_core.artifact import ControllerArtifact
 
     art = ControllerArtifact.load(spec.controller or default_controller_path())
-    return closed_loop_radius(build_truth_model(config), art, list(LINEAR_CHECK_LOADS_N))
+    out = closed_loop_radius(build_truth_model(config), art, list(LINEAR_CHECK_LOADS_N))
+    for r in out:  # beyond its range the runtime clamps F_x: the controller of the range's end runs there
+        r["in_design_range"] = bool(art.F_x_min <= r["F_x_N"] <= art.F_x_max)
+    return out
 
 
 def _start_inproc(ctx, spec: RunSpec, config, profile: str, attrs: dict, mode: str, q_stop: float,

@@ -137,7 +137,7 @@ UNAPPLIED_MODEL_KEYS = {
 DELAY_SAMPLES_RANGE = (0.5, 8.5)
 
 #: N, the rig's maximum axial load (paper section 2): the emulated plant's F_x_max, where the ramp
-#: ends. The design model's default upper vertex is lower (3900 N, docs/synthesis.md).
+#: ends. The design model's default upper vertex is lower (3925 N, docs/synthesis.md).
 RIG_F_X_MAX_N = 5000.0
 
 

@@ -110,7 +110,7 @@ def from_mapping(cls: type, data: Mapping[str, Any], section: str) -> Any:
 class ModelParams:
     """Mechanical and electrical parameters of the beam-column plant (sections 2 and 3).
 
-    Defaults are the paper's values, except ``F_x_max`` (3900 N, docs/synthesis.md) and the values
+    Defaults are the paper's values, except ``F_x_max`` (3925 N, docs/synthesis.md) and the values
     the paper does not give (marked "our choice"). Construct with keywords or from a mapping/TOML
     (:meth:`from_dict`, :func:`load_params`); every value is validated on construction.
     """
@@ -154,9 +154,9 @@ class ModelParams:
     # --- loads (sections 2, 3.2) ---
     F_x_m: float = declare(2500.0, "N", 0.0, doc="axial load at which the modal basis is computed (eq. 10, 11)")
     F_x_min: float = declare(337.0, "N", 0.0, doc="lower vertex of the axial load range")
-    F_x_max: float = declare(3900.0, "N", 0.0, lo_open=True,
+    F_x_max: float = declare(3925.0, "N", 0.0, lo_open=True,
                              doc="upper vertex of the axial load range (the paper: 5000 N, the rig's maximum; "
-                                 "the design default is 3900 N = 1.02 F_x,cr, the largest range whose loop is stable "
+                                 "the design default is 3925 N = 1.02 F_x,cr, the largest range whose loop is stable "
                                  "against the converged truth plant at every load, also with zeta_3 halved and "
                                  "1.0-2.5 samples of delay: docs/synthesis.md \"Design range\"; "
                                  "the emulator's plant file keeps 5000 N as the ramp's end)")
@@ -252,7 +252,10 @@ class WeightParams:
     ``|W(inf)| = 1/b``; the cut-offs are given in Hz here (w_c = 2 pi f_c).
     """
 
-    W_d: float = declare(2.2, "N mm", 0.0, lo_open=True, doc="constant disturbance weight (eq. 45)")
+    W_d: float = declare(4.4, "N mm", 0.0, lo_open=True,
+                         doc="constant disturbance weight (eq. 45); the paper's 2.2 doubled (our choice): with it the "
+                             "loop keeps a disk margin >= 0.15 up to F_x,cr and stays stable with 2.5 samples of delay at "
+                             "the range's top, against the converged truth plant (docs/synthesis.md \"Design range\")")
     W_u: float = declare(1.0, "1/V", 0.0, lo_open=True, doc="constant control weight (eq. 45)")
     W_n_a: float = declare(1600.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(0)|")
     W_n_b: float = declare(1.0 / 75.0, "1/V", 0.0, lo_open=True, doc="noise weight: 1/|W_n(inf)|")

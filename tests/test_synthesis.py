@@ -192,7 +192,7 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     assert params_differing(shipped, older) == ["F_x_max", "weights.W_r_p"]
     quadratic = ControllerArtifact.load(QUADRATIC_ARTIFACT)
     assert params_differing(quadratic, quadratic_design) == []
-    assert params_differing(quadratic, DesignParams()) == ["weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
+    assert params_differing(quadratic, DesignParams()) == ["weights.I_fc_hz", "weights.W_d", "weights.W_r_b", "weights.W_y_a"]
     # an artifact older than a parameter key counts with the value the code had before the key
     # (design_model_fit arrived as 0, the paper's projection), else with the key's default
     params = {k: v for k, v in quadratic.meta["params"].items() if k != "design_model_fit"}
@@ -200,10 +200,10 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
     predating = ControllerArtifact(**{**fields, "meta": {**quadratic.meta, "params": params}})
     # the shipped quadratic is on the FE-fitted model (1): without the key it reads as the projection (0)
     assert params_differing(predating, quadratic_design) == ["design_model_fit"]
-    assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
+    assert params_differing(predating, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_d", "weights.W_r_b", "weights.W_y_a"]
     # an artifact that records no parameters at all predates design_model_fit too
     bare = ControllerArtifact(**{**fields, "meta": {k: v for k, v in quadratic.meta.items() if k != "params"}})
-    assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_r_b", "weights.W_y_a"]
+    assert params_differing(bare, DesignParams()) == ["design_model_fit", "weights.I_fc_hz", "weights.W_d", "weights.W_r_b", "weights.W_y_a"]
     assert params_differing(bare, quadratic_design) == ["design_model_fit"]
 
 

@@ -262,12 +262,18 @@ class Emulator:
 
     def __init__(self, config: PlantConfig | None = None, profile: LoadProfile | None = None, noise: bool = True,
                  F_table_N: tuple[float, float] | None = None) -> None:
+        from threadpoolctl import threadpool_limits
+
         self.config = config or load_plant_config()
-        self.model = build_truth_model(self.config)
-        self.calibration = calibrate(self.model)
         self.profile = profile or parse_profile(None)
         lo, hi = (0.0, None) if F_table_N is None else F_table_N
-        self.pm = pack_model(self.model, self.calibration, noise=noise, F_table_max_N=hi, F_table_min_N=lo)
+        # ~1300 small matrix exponentials and solves (the table and the static response of the modes not
+        # integrated): one BLAS thread, as the emulator process runs (hil.experiments.SINGLE_THREAD_BLAS).
+        # Threads only contend on these sizes: 0.39 s against 10 s measured on the loaded 2-core machine
+        with threadpool_limits(1):
+            self.model = build_truth_model(self.config)
+            self.calibration = calibrate(self.model)
+            self.pm = pack_model(self.model, self.calibration, noise=noise, F_table_max_N=hi, F_table_min_N=lo)
         self.ctl = np.zeros(K.N_CTL, np.int64)
         self.f_s = self.model.params.f_s
 

@@ -1,4 +1,4 @@
-"""Synthesis benchmark: wall time and gamma of the H-inf syntheses, side by side, against issue 16's targets.
+"""Synthesis benchmark: wall time and gamma of the H-inf syntheses, side by side, against the speed targets of docs/lpv.md.
 
 Default (no ``--cases``): the three timed targets, each beside the paper's arbitrary-rate route run
 in the same process:
@@ -87,7 +87,7 @@ def run_case(n_channels: int, solver: str, quick: bool, load_rate_N_per_s: float
     return out
 
 
-#: issue 16's targets on this machine, seconds
+#: the speed targets on this machine (docs/lpv.md "Speed"), seconds
 TARGETS_S = {"bounded_rate_synthesis": 60.0, "verify": 60.0, "textbook_lpvsyn": 10.0}
 GOAL_BOUNDED_RATE_SYNTHESIS_S = 20.0
 
@@ -130,7 +130,7 @@ def targets(args) -> int:
     rows.append(("textbook lpvsyn (Wu 1996)", out["textbook"].get("seconds"), None, TARGETS_S["textbook_lpvsyn"]))
     out["met"] = {name: (v is not None and v < target) for name, v, _, target in rows}
     Path(args.json).write_text(json.dumps(out, indent=2, default=float))
-    t = Table(title="synthesis benchmark: issue 16 targets (one process, side by side)")
+    t = Table(title="synthesis benchmark: the speed targets (one process, side by side)")
     for col in ("what", "seconds", "paper's route s", "target s", "met"):
         t.add_column(col)
     for name, v, ref, target in rows:
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="5 %% bisection tolerance, 20 verification loads")
     p.add_argument("--json", metavar="PATH", default="bench_synthesis.json", help="output JSON")
     p.add_argument("--cases", default=None, help=f"comma list of channels:solver, e.g. {DEFAULT_CASES} (the "
-                                                 f"formulation comparison; without it, issue 16's targets)")
+                                                 f"formulation comparison; without it, the speed targets of docs/lpv.md)")
     p.add_argument("--load-rate", type=parse_load_rate, default=None, metavar="N_PER_S|arbitrary",
                    help=f"bound on |dF_x/dt| of the synthesis (default 'arbitrary': the paper's formulation; "
                         f"{DEFAULT_LOAD_RATE_N_PER_S:g} is the shipped default controller's route, ~12x slower)")

@@ -79,3 +79,17 @@ def test_smoke_run_writes_sane_json(tmp_path):
     # both ramps ran side by side, the co-simulation twice (smoke mode: 1 s of it, 0.3 s lock-step)
     assert [r["rows"] for r in _get(res, "cosim.cosim_runs")] == [5000, 5000]
     assert _get(res, "cosim.lockstep_ipc.rows") == 1500
+
+
+def test_truth_robustness_study_runs_on_the_shipped_default(tmp_path, capsys):
+    # the design-range study of docs/synthesis.md in a smoke size: it ran, the JSON is sane, bad input exits 2
+    from benchmarks.truth_robustness import VARIANTS, main
+
+    out = tmp_path / "tr.json"
+    assert main(["rt_core/data/controller_default.npz", "--loads", "12", "--margin-loads", "5", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert set(r["variants"]) == set(VARIANTS) and r["loads"] == 12
+    assert all(0.9 < v["radius_max"] < 1.1 for v in r["variants"].values())
+    assert 0.0 <= r["disk_margin"]["min"] <= r["disk_margin"]["at_F_x_max"] < 2.0
+    assert main(["rt_core/data/controller_default.npz", "--loads", "1"]) == 2
+    assert "--loads" in capsys.readouterr().err

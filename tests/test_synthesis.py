@@ -70,7 +70,7 @@ def paper_design() -> DesignParams:
     """The paper's problem exactly: one-mode design model, vertices 337 and 5000 N, the weights of
     Table 1 without our roll-off weight. The LMI machinery tests compare against hinfsyn on it."""
     return DesignParams(model=ModelParams(design_modes=1, design_model_fit=0, F_x_max=5000.0),
-                        weights=WeightParams(W_y_fc_hz=400.0, W_r_p=0, W_y_a=1e-3, I_fc_hz=0.0))
+                        weights=WeightParams(W_d=2.2, W_y_fc_hz=400.0, W_r_p=0, W_y_a=1e-3, I_fc_hz=0.0))
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +210,7 @@ def test_verify_names_parameters_that_differ_from_the_artifacts(quadratic_design
 def test_a_bounded_load_rate_admits_a_gamma_the_arbitrary_rate_problem_does_not(design):
     # What the paper's arbitrary-rate (quadratic) guarantee costs on the default design problem:
     # with S(F_x) affine and |dF_x/dt| <= 1e5 N/s (the step's 55 000 N/s peak rate, with margin),
-    # gamma = 6 is feasible on a 7-point grid (the default's bisection ends at 4.68), while the quadratic
+    # gamma = 6 is feasible on a 7-point grid (the default's bisection ends at 4.83), while the quadratic
     # problem is not (its bisection ends near 12-15).
     from synthesis.lmi import solve_rs_rate_bounded
 
@@ -584,9 +584,10 @@ def rate_result(design):
 @FULL
 def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_on_its_grid(design, rate_result):
     rb = rate_result
-    # on the same design the arbitrary-rate problem is infeasible at 4 (the test above)
-    assert rb.gamma_bisection < 4.0
-    assert rb.schedule_knots == pytest.approx([337.0, 2318.5, 4300.0])
+    # on the same design the arbitrary-rate problem is infeasible at 6 (the test above; measured 5.19 here)
+    assert rb.gamma_bisection < 6.0
+    F0, F1 = design.model.F_x_min, design.model.F_x_max
+    assert rb.schedule_knots == pytest.approx([F0, 0.5 * (F0 + F1), F1])
     assert len(rb.controllers) == 3 and all(k.residual < 0 for k in rb.controllers)  # gridded BRL at every knot
     with pytest.raises(ValueError, match="piecewise affine"):
         rb.affine()

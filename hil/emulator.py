@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from hil import _kernel as K
 from hil.calibration import Calibration, calibrate
 from hil.profiles import LoadProfile, parse_profile
-from hil.truth import PlantConfig, TruthModel, build_truth_model, load_plant_config
+from hil.truth import BeamAtLoad, PlantConfig, TruthModel, build_truth_model, load_plant_config
 from rt_core.protocol import MAX_ACTUATOR_FRAME_AGE_PERIODS
 
 __all__ = ["Emulator", "EmulatorResult", "pack_model", "new_state", "profile_bundle", "plane_system", "plane_systems", "add_emulator_arguments", "emulator_main",
@@ -87,12 +87,13 @@ def _stage_matrices(A: NDArray, B: NDArray, T: float, nsub: int) -> tuple[NDArra
     return E, G
 
 
-def plane_systems(model: TruthModel, F_x) -> tuple[NDArray, NDArray, NDArray]:
+def plane_systems(model: TruthModel, F_x, beam: BeamAtLoad | None = None) -> tuple[NDArray, NDArray, NDArray]:
     """Continuous linear systems of one plane at each load of ``F_x`` (N) without the voltage limit.
 
     States ``[x_rf, eta, eta', x_sg]``, inputs u (V, real-time output) and d (N mm); the beam's matrices
     at each load (:meth:`hil.truth.TruthModel.beam_at`: dynamic modes and the others' static
-    response). Returns (A, B_u, B_d) with a leading load axis.
+    response; ``beam``: :meth:`~hil.truth.TruthModel.beam_at` at these loads, when the caller has it).
+    Returns (A, B_u, B_d) with a leading load axis.
     """
     F = np.atleast_1d(np.asarray(F_x, float))
     L = len(F)
@@ -100,7 +101,7 @@ def plane_systems(model: TruthModel, F_x) -> tuple[NDArray, NDArray, NDArray]:
     nrf, ns = rf.n, sg.n
     nz = nrf + 2 * n + ns
     G_pa = model.params.G_pa
-    b = model.beam_at(F)
+    b = model.beam_at(F) if beam is None else beam
     A = np.zeros((L, nz, nz))
     Bu = np.zeros((L, nz))
     Bd = np.zeros((L, nz))
@@ -128,8 +129,8 @@ def plane_system(model: TruthModel, F_x: float) -> tuple[NDArray, NDArray, NDArr
     return A[0], Bu[0], Bd[0]
 
 
-def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float = 1.0
-                ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float = 1.0,
+                beam: BeamAtLoad | None = None) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """Exact discretisation over T at each load of ``F_x``: ZOH of u, first-order hold of d.
 
     ``x(T) = Phi x + Gu u + Ga d(0) + Gb (d(T) - d(0))``, from one block exponential per load
@@ -138,7 +139,7 @@ def _discretise(model: TruthModel, F_x: NDArray, T: float, late_fraction: float 
     the part of Gu due to a u held over the last ``late_fraction`` of the sample (the delay line's
     u_b; 1.0: all of Gu).
     """
-    A, Bu, Bd = plane_systems(model, F_x)
+    A, Bu, Bd = plane_systems(model, F_x, beam)
     L, nz = A.shape[0], A.shape[1]
     M = np.zeros((L, nz + 3, nz + 3))
     M[:, :nz, :nz] = A
@@ -195,10 +196,13 @@ def pack_model(model: TruthModel, calib: Calibration, noise: bool = True,
     F_hi = 1.2 * p.F_x_max if F_table_max_N is None else F_table_max_N
     F_lo = max(0.0, math.floor(F_table_min_N / F_TABLE_STEP_N)) * F_TABLE_STEP_N
     Fgrid = np.arange(F_lo, F_hi + F_TABLE_STEP_N, F_TABLE_STEP_N)
-    Phi, Gu, Ga, Gb, Gu_late = _discretise(model, Fgrid, T, late_fraction=1.0 - j_sub / nsub)
+    # the static response of the modes not integrated, on the table's grid: in the transition matrices, and
+    # for the RK4 path and q_true (computed once: a batched solve per load)
+    corrections = model.residual.corrections(Fgrid)
+    Phi, Gu, Ga, Gb, Gu_late = _discretise(model, Fgrid, T, late_fraction=1.0 - j_sub / nsub,
+                                           beam=model.beam_at(Fgrid, corrections))
     Gu_early = np.zeros_like(Gu) if j_sub == 0 else Gu - Gu_late
-    # the static response of the modes that are not integrated, on the same grid (the RK4 path and q_true)
-    dK, dbu, dbd, dc, dm, ru, rd, qu, qd = model.residual.corrections(Fgrid)
+    dK, dbu, dbd, dc, dm, ru, rd, qu, qd = corrections
     V_z, V_a, V_b, V_z_left, V_a_left = _node_voltage_forms(E, G, model.rf.C[0], float(model.rf.D[0, 0]),
                                                             float(p.G_pa), 2 * j_sub)
     c = np.ascontiguousarray

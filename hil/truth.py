@@ -345,10 +345,11 @@ class TruthModel:
         """Every coupled mode is dynamic: the full FE (the uncoupled modes never move)."""
         return self.n_modes == self.n_coupled
 
-    def beam_at(self, F_x) -> BeamAtLoad:
-        """The beam at each load of ``F_x`` (N): dynamic modes plus the static response of the others."""
+    def beam_at(self, F_x, corrections: tuple[NDArray, ...] | None = None) -> BeamAtLoad:
+        """The beam at each load of ``F_x`` (N): dynamic modes plus the static response of the others
+        (``corrections``: :meth:`StaticResidual.corrections` at these loads, when the caller has them)."""
         F = np.atleast_1d(np.asarray(F_x, float))
-        dK, dbu, dbd, dc, dm, ru, rd, qu, qd = self.residual.corrections(F)
+        dK, dbu, dbd, dc, dm, ru, rd, qu, qd = self.residual.corrections(F) if corrections is None else corrections
         K = self.K_e_m[None] - F[:, None, None] * self.K_g_m[None] + dK
         return BeamAtLoad(K=K, b_u=self.b_u[None] + dbu, b_d=self.b_d[None] + dbd, c_strain=self.c_strain[None] + dc,
                           c_mid=self.c_mid[None] + dm, r_u=ru, r_d=rd, q_u=qu, q_d=qd)

@@ -1,4 +1,4 @@
-"""Soak benchmark of the rig daemon (``beamctl soak``, issue 15): the real processes for minutes to hours.
+"""Soak benchmark of the rig daemon (``beamctl soak``): the real processes for minutes to hours.
 
 Not part of CI (tests/test_soak_smoke.py runs it for 30 s). What runs, all in their own processes:
 

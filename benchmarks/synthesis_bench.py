@@ -27,10 +27,10 @@ Usage::
 The default is the paper's problem: ``--load-rate arbitrary`` (one Lyapunov matrix, one affine
 controller) on the paper's projection (``design_model_fit = 0``), what
 ``rt_core/data/controller_quadratic.npz`` is. ``--load-rate 1e5`` without ``--params`` times the
-default bounded-rate route on the shipped defaults (~45 s synthesis with the default spectral
-reconstruction, ~75 s with the shipped file's Frobenius one, and ~0.5 min verify per case with one
-channel); ``--params FILE`` sets the parameters for either. The issue's target: the paper's problem (one channel, Clarabel) synthesised and
-verified in under 30 s on this machine.
+default bounded-rate route on the shipped defaults (~40 s synthesis with the default spectral
+reconstruction, which writes the shipped file, ~75 s with the Frobenius one, and ~10 s verify per case
+with one channel); ``--params FILE`` sets the parameters for either. The target: the paper's problem
+(one channel, Clarabel) synthesised and verified in under 30 s on this machine.
 """
 
 from __future__ import annotations

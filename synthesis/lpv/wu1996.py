@@ -1,6 +1,6 @@
 """The LPV example of Wu, Yang, Packard & Becker (1996), as LPVTools' "Grid_Synthesis" tutorial builds it.
 
-Data: ``../shared/reference/lpv-examples.md`` (plant, weights, interconnection, grid, rate bound,
+Data: as Wu et al. 1996 and LPVTools' tutorial give them (plant, weights, interconnection, grid, rate bound,
 basis). :func:`plant` returns the weighted interconnection as a :class:`GriddedLPV` with 8 states
 (G 4, W_n 2, W_r 2), inputs [d_f, d_r (2), d_n (2), u (2)], outputs [W_u u (2), W_p (v - W_r d_r) (2),
 y (2)]. LPVTools publishes ``normlpv = 0.9250`` for it: the back-off level at BackOffFactor 1.02

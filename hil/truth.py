@@ -268,9 +268,8 @@ class StaticResidual:
         """``(dK, db_u, db_d, dc_strain, dc_mid, r_u, r_d, q_u, q_d)`` at each load of ``F_x`` (N)."""
         F = np.atleast_1d(np.asarray(F_x, float))
         L, nr = len(F), self.K_e_rt.shape[0]
-        if self.n == 0:
-            z = np.zeros(L)
-            return (np.zeros((L, nr, nr)),) + tuple(np.zeros((L, nr)) for _ in range(4)) + (z, z, z.copy(), z.copy())
+        if self.n == 0:  # every mode dynamic: nothing responds statically (a fresh array each, none shared)
+            return (np.zeros((L, nr, nr)),) + tuple(np.zeros((L, nr)) for _ in range(4)) + tuple(np.zeros(L) for _ in range(4))
         Ktt = self.K_e_tt[None] - F[:, None, None] * self.K_g_tt[None]
         Krt = self.K_e_rt[None] - F[:, None, None] * self.K_g_rt[None]
         Ktr = self.K_e_tr[None] - F[:, None, None] * self.K_g_tr[None]

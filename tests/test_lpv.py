@@ -197,3 +197,86 @@ def test_controller_file_round_trip(tmp_path, wu_result):
         np.testing.assert_array_equal(getattr(K, k), getattr(wu_result.controller, k))
     ss = K.to_control(0.3, rate=2.0)
     np.testing.assert_allclose(ss.A, K.at(0.3, 2.0)[0])
+
+
+#: the 4x denser grid of the checks between the grid points (18 points between the design's 7)
+DENSE_GRID = np.linspace(-np.pi, np.pi, 4 * (len(wu1996.GRID) - 1) + 1)
+#: the certificate on the dense grid may exceed the design level by this factor (the task's bound; measured
+#: 1.0226 with the knots on the 25 points, docs/lpv.md "Between the grid points")
+DENSE_LEVEL_FACTOR = 1.1
+
+
+def _closed_loop_brl_eigenvalue(v, K, P, dP, nu, gamma, Pi):
+    """Largest eigenvalue of Pi_e' [A'P + PA + nu dP, PB, C'; B'P, -g I, D'; C, D, -g I] Pi_e, Pi_e = diag(Pi, I, I),
+    for the closed loop of v and K = (A_K, B_K, C_K, D_K). The congruence with Pi (non-singular) keeps the sign;
+    without it the largest eigenvalue sits below the round-off of entries of 1e6 (P up to 3e4)."""
+    from synthesis.lmi import _brl
+
+    A, B, C, D = closed_loop(v, *K)
+    L = _brl(A, B, C, D, P, gamma, np)
+    n = A.shape[0]
+    L[:n, :n] += nu * dP
+    Pi_e = np.eye(L.shape[0])
+    Pi_e[:n, :n] = Pi
+    L = Pi_e.T @ L @ Pi_e
+    return float(np.linalg.eigvalsh((L + L.T) / 2).max())
+
+
+def test_wu_explicit_controller_certified_at_the_grid_points_and_stable_between(wu_result):
+    """The explicit controller: the closed-loop BRL at each grid point and both rates, in the coordinates of the
+    synthesis (the states' T, the normalised u and y), with the closed-loop Lyapunov matrix
+    P = [[S, R^-1 - S], [R^-1 - S, S - R^-1]] and its rho-derivative built here from R(rho), S(rho) and the
+    shipped controller's matrices (independently of the SGC form lpvsyn checks); and the knots interpolated
+    (LPVController.at, the runtime's rule) keep every frozen loop of the 4x denser grid stable (the per-point
+    SDP's knots left all 18 in-between points unstable, largest real part +7.4, measured)."""
+    from synthesis.lpv.syn import _normalised
+
+    r, plant = wu_result, wu1996.plant()
+    ly = r.lyapunov
+    assert ly["controller_route"] == "explicit"
+    parts, T_u, T_y = _normalised(plant.partitions())
+    n = plant.n_states
+    worst = -np.inf
+    for i, rho in enumerate(plant.rho):
+        S, R = ly["basis_S"].at(ly["S"], i), ly["basis_R"].at(ly["R"], i)
+        dS, dR = ly["basis_S"].rate_at(ly["S"], i), ly["basis_R"].rate_at(ly["R"], i)
+        Ri = np.linalg.inv(R)
+        dRi = -Ri @ dR @ Ri
+        P = np.block([[S, Ri - S], [Ri - S, S - Ri]])
+        dP = np.block([[dS, dRi - dS], [dRi - dS, dS - dRi]])
+        Pi = np.block([[R, np.eye(n)], [R, np.zeros((n, n))]])  # [[R, I], [M', 0]] with M = R
+        Tu_i, Ty_i = np.linalg.inv(T_u[i]), np.linalg.inv(T_y[i])
+        for nu in plant.rates:
+            A_K, B_K, C_K, D_K = r.controller.at(float(rho), nu)
+            K = (A_K, B_K @ Ty_i, Tu_i @ C_K, Tu_i @ D_K @ Ty_i)
+            worst = max(worst, _closed_loop_brl_eigenvalue(parts[i].transformed(ly["T"]), K, P, dP, nu, r.gamma, Pi))
+    assert worst < 0, f"closed-loop BRL at gamma {r.gamma}: largest eigenvalue {worst}"
+    dense = wu1996.plant(DENSE_GRID)
+    re = [np.linalg.eigvals(closed_loop(dense.partition(i), *r.controller.at(float(x)))[0]).real.max()
+          for i, x in enumerate(DENSE_GRID)]
+    print(f"closed-loop BRL at the grid points: largest eigenvalue {worst:.3g}; interpolated loops on "
+          f"{len(DENSE_GRID)} points: largest real part {max(re):.4f}")
+    assert max(re) < 0
+
+
+@pytest.mark.skipif(not FULL, reason="two 25-point lpvnorm runs (70-250 s each, 11 min in all beside "
+                                          "other jobs); set BEAMCTL_FULL_TESTS=1")
+def test_wu_lpvnorm_on_a_4x_denser_grid(wu_result):
+    """lpvnorm on the 25-point grid, the controller evaluated there by LPVController.at:
+    - with its knots on the 25 points (controller_on: the explicit formulas there, no solve), certified at
+      <= 1.1 x gamma (measured 0.94422 = 1.0226 x gamma);
+    - the 7-point design's own knots: certified, but the linear interpolation of rho-trigonometric matrices
+      between knots 60 degrees apart costs the loop (measured 8.567, frozen norms up to 7.84 at the midpoints),
+      so the bound is asserted only to be certified."""
+    from synthesis.lpv import lpvnorm
+
+    r = wu_result
+    dense = wu1996.plant(DENSE_GRID)
+    K, levels = controller_on(r, dense)
+    np.testing.assert_allclose(levels, r.gamma)  # the explicit controller meets the BRL at gamma at all 25 knots
+    fine = lpvnorm(dense, K)
+    own = lpvnorm(dense, r.controller)
+    print(f"lpvnorm on {len(DENSE_GRID)} points: knots there {fine.gamma:.5f} ({fine.gamma / r.gamma:.4f} x gamma, "
+          f"{fine.seconds['total']:.0f} s); the design's 7 knots {own.gamma:.4f} (frozen {own.max_frozen_hinf:.4f})")
+    assert fine.certified and fine.max_frozen_hinf <= fine.gamma <= DENSE_LEVEL_FACTOR * r.gamma
+    assert own.certified

@@ -47,8 +47,8 @@ from synthesis.small_sdp import min_linear_lmi, min_norm_lmi
 from synthesis.lmi import (_ACCEPTED, DENSE, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed,
                            _hats_from_vector, _null_bases, _sgc_lmi, _sgc_shapes, _sym)
 
-__all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "GridController",
-           "analysis_lmi", "analysis_residual", "AnalysisSolution"]
+__all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "reconstruct_explicit",
+           "GridController", "analysis_lmi", "analysis_residual", "AnalysisSolution"]
 
 
 @dataclass(frozen=True)
@@ -470,6 +470,87 @@ def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, m
         return None, out.status, float("nan"), out.seconds
     worst = max(float(np.linalg.eigvalsh(L).max()) for L in lmis(out.h))
     return hats_of(out.h), out.status, worst, out.seconds
+
+
+def _central_hats(v: Vertex, X: NDArray, Y: NDArray, gamma: float) -> tuple | None:
+    """SGC variables (A^, B^, C^, D^) in closed form from X = S(rho), Y = R(rho) at one point, or None.
+
+    The explicit route of Gahinet (Automatica 32, 1996) and Apkarian & Adams (1998), which LPVTools'
+    ``lpvsyn`` takes, written in the SGC variables of :func:`synthesis.lmi._sgc_lmi` with D^ = 0:
+    with G = [[-g I, D11'], [D11, -g I]] < 0 (the w and z blocks), the Schur complement of the SGC LMI
+    on G splits into the state-feedback part (rows Y), quadratic in C^, and the filter part (rows X),
+    quadratic in B^. C^ and B^ are their minimisers (in the matrix order: each part is then the smallest
+    the projected R- resp. S-LMI allows, hence negative whenever those hold), and A^ cancels the
+    remaining coupling of the two. The rate terms of :func:`_sgc_with_rates` sit on the diagonal, so
+    the same variables serve every rate. None when ||D11|| >= g (G is not negative definite; D^ = 0
+    does not do then).
+    """
+    m1, p1 = v.B1.shape[1], v.C1.shape[0]
+    G = np.block([[-gamma * np.eye(m1), v.D11.T], [v.D11, -gamma * np.eye(p1)]])
+    if np.linalg.eigvalsh(G).max() >= 0:
+        return None
+    Gi = np.linalg.inv(G)
+    g11, g21, g22 = Gi[:m1, :m1], Gi[m1:, :m1], Gi[m1:, m1:]
+    # state-feedback part: const + C^' Q C^ + C^' E + E' C^, smallest at C^ = -Q^-1 E
+    Q = -v.D12.T @ g22 @ v.D12
+    E = v.B2.T - v.D12.T @ (g21 @ v.B1.T + g22 @ v.C1 @ Y)
+    Ch = -np.linalg.solve(Q, E)
+    # filter part: const + B^ Q_s B^' + B^ E_s + E_s' B^', smallest at B^ = -E_s' Q_s^-1
+    Qs = -v.D21 @ g11 @ v.D21.T
+    Es = v.C2 - v.D21 @ (X @ v.B1 @ g11 + v.C1.T @ g21).T
+    Bh = -np.linalg.solve(Qs, Es).T
+    Dh = np.zeros((v.B2.shape[1], v.C2.shape[0]))
+    c = np.vstack([v.B1.T, v.C1 @ Y + v.D12 @ Ch])          # rows w, z of the Y column
+    e = np.vstack([v.B1.T @ X + v.D21.T @ Bh.T, v.C1])      # rows w, z of the X column
+    Ah = -v.A.T + e.T @ Gi @ c
+    return Ah, Bh, Ch, Dh
+
+
+def reconstruct_explicit(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[float], gamma: float,
+                         R_k, S_k) -> GridController:
+    """The controller at every point from R(rho), S(rho) by explicit formulas: no LMI solve, smooth in rho.
+
+    At each point the SGC variables of :func:`_central_hats`, and the controller in the coordinates
+    where M = Y = R(rho) and N = R^-1 - S (the controller's state estimates the plant's; LPVTools'
+    formulas use the same): C_K is the state-feedback gain C^ R^-1, and the matrices are smooth
+    functions of rho because R, S and the plant are, with no per-point solve and no per-point
+    factorisation. The per-point SDP of :func:`reconstruct` lands on the LMIs' boundary in coordinates
+    (I - S R) M'^-1 of its own, so neighbouring controllers differed by 64-1170 % and interpolating
+    them was unstable at every in-between point of the Wu et al. example; these differ by 53-61 % and
+    interpolate stably (measured; docs/lpv.md).
+
+    Rate terms: with a constant M_0 = R(rho_i) the change of variables needs A_K += nu N^-1 S dR/drho M_0'^-1;
+    going over to M = R(rho) is the controller state transformation T(rho) = M_0' R(rho)^-1, which adds
+    -T^-1 dT/dt = nu dR/drho R^-1 (T = I at rho_i). Together A_K_rate = N^-1 R^-1 dR/drho R^-1.
+
+    ``residuals`` are the largest eigenvalues of the SGC form of the closed-loop BRL at both rates, as
+    :func:`reconstruct` checks. Raises RuntimeError naming the first point where the formulas do not
+    give a controller that meets the BRL (then :func:`reconstruct` can be tried).
+    """
+    t0 = time.perf_counter()
+    A_l, B_l, C_l, D_l, A_r, res_l, P_l = [], [], [], [], [], [], []
+    for i, v in enumerate(parts):
+        X, Y = bS.at(S_k, i), bR.at(R_k, i)
+        dX, dY = bS.rate_at(S_k, i), bR.rate_at(R_k, i)
+        hv = _central_hats(v, X, Y, gamma)
+        if hv is None:
+            raise RuntimeError(f"explicit controller at grid point {i}: ||D11|| >= gamma = {gamma:.5g}")
+        use_rates = rates if not (_is_zero(dX) and _is_zero(dY)) else (0.0,)
+        worst = max(float(np.linalg.eigvalsh(_sym_np(_sgc_with_rates(v, X, Y, gamma, hv, dX, dY, nu, np))).max())
+                    for nu in use_rates)
+        if not worst < 0:
+            raise RuntimeError(f"explicit controller at grid point {i}: the BRL does not hold (largest eigenvalue "
+                               f"{worst:.3g} at gamma = {gamma:.5g})")
+        Yi = np.linalg.inv(Y)
+        N = Yi - X
+        AK, BK, CK, DK = _controller_from_hats(v, X, Y, Y, N, *hv)
+        A_l.append(AK); B_l.append(BK); C_l.append(CK); D_l.append(DK)
+        A_r.append(np.linalg.solve(N, Yi @ dY @ Yi) if not _is_zero(dY) else np.zeros_like(AK))
+        res_l.append(worst)
+        P_l.append(_closed_loop_lyapunov(X, Y, Y, N))
+    return GridController(A=np.stack(A_l), B=np.stack(B_l), C=np.stack(C_l), D=np.stack(D_l), A_rate=np.stack(A_r),
+                          residuals=tuple(res_l), statuses=("explicit",) * len(parts),
+                          seconds=time.perf_counter() - t0, P_cl=tuple(P_l))
 
 
 def _pairs(k: tuple) -> tuple:

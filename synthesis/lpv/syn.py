@@ -8,7 +8,10 @@ The route, as in LPVTools' ``lpvsyn`` with its default ``BackOff`` method:
    bisection of ``synthesis.gainsched``) finds it instead.
 2. Back-off: at g = ``backoff`` x g_min, the solution that maximises the smallest eigenvalue of
    [R, I; I, S] (the best-conditioned I - S R), so that the controller is well conditioned.
-3. The controller at every grid point (``lmis.reconstruct``), rate independent when R is constant
+3. The controller at every grid point by explicit formulas from R(rho), S(rho) (``lmis.reconstruct_explicit``,
+   as LPVTools), smooth in rho so that its matrices interpolate; one small SDP per grid point
+   (``lmis.reconstruct``) for the quadratic problem and where the formulas do not apply. Rate independent
+   when R is constant
    (``constant_R=True``, or the quadratic problem).
 
 ``gamma`` of the result is the certified level of the controller (the back-off level);
@@ -31,7 +34,7 @@ from rt_core.schedule import PiecewiseAffine
 from synthesis.bisection import NoFeasibleLevel, smallest_level
 from synthesis.gainsched import SynthesisError, lyapunov_factors
 from synthesis.lmi import SolverChoice, rs_balancing
-from synthesis.lpv.lmis import Basis, GridController, reconstruct, solve_synthesis_lmi
+from synthesis.lpv.lmis import Basis, GridController, reconstruct, reconstruct_explicit, solve_synthesis_lmi
 from synthesis.genplant import Vertex
 from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
 from synthesis.small_sdp import one_blas_thread
@@ -258,15 +261,17 @@ def lti_lower_bound(plant: GriddedLPV, points: Sequence[int] | None = None) -> f
 
 def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[float, ...] = (1.0, 1.05, 1.1, 1.25, 1.5, 2.0)
                   ) -> tuple[LPVController, NDArray[np.float64]]:
-    """The controller of ``result`` reconstructed at the grid points of ``plant`` (e.g. a denser grid).
+    """The controller of ``result`` with its knots at the grid points of ``plant`` (e.g. a denser grid).
 
     ``plant`` is the same LPV plant on another grid, with its basis values there (build it with the
     same function and basis). R(rho), S(rho) are the synthesis' own, evaluated on the new grid's basis
-    values, and each point gets the controller of :func:`synthesis.lpv.lmis.reconstruct` at the design
-    level, or at the first of ``levels`` x gamma where the gridded LMIs still admit one (between the
-    design's grid points they need not hold at gamma itself). This is how to use a gridded design
-    between its grid points: interpolating the matrices of independently reconstructed controllers is
-    not a controller the LMIs speak about (docs/lpv.md).
+    values, and each point gets the controller of the route ``result`` took
+    (:func:`synthesis.lpv.lmis.reconstruct_explicit`, the default: formulas, no solve; or the per-point
+    SDP of :func:`synthesis.lpv.lmis.reconstruct`) at the design level, or at the first of ``levels`` x
+    gamma where the closed-loop BRL still holds (between the design's grid points the gridded LMIs need
+    not hold at gamma itself). At the design's own grid points the knots are the design's controller.
+    This is knot refinement: :meth:`LPVController.at` interpolates the knots linearly, as the runtime
+    does, and a denser set of knots follows R(rho), S(rho) and the plant more closely (docs/lpv.md).
 
     Returns ``(controller, level per point)``; the level is the closed loop's certified frozen bound
     there. Raises SynthesisError naming the first point where no level works (refine the design grid).
@@ -279,14 +284,19 @@ def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[floa
     bR, bS = bases_of(plant, result.quadratic, result.constant_R)
     rates = ly["rates"]
     choice = SolverChoice("clarabel", 1e-6, robust_kkt=True)
+    explicit = ly.get("controller_route", "explicit") == "explicit"
     ks, used = [], []
     for i, v in enumerate(parts):
         one_R = Basis(bR.values[i:i + 1], bR.derivs[i:i + 1])
         one_S = Basis(bS.values[i:i + 1], bS.derivs[i:i + 1])
         for f in levels:
             try:
-                ks.append(reconstruct([v.transformed(T)], one_R, one_S, rates, f * result.gamma, ly["R"], ly["S"],
-                                      ly["M"], solver=choice))
+                if explicit:
+                    ks.append(reconstruct_explicit([v.transformed(T)], one_R, one_S, rates, f * result.gamma,
+                                                   ly["R"], ly["S"]))
+                else:
+                    ks.append(reconstruct([v.transformed(T)], one_R, one_S, rates, f * result.gamma, ly["R"], ly["S"],
+                                          ly["M"], solver=choice))
                 used.append(f * result.gamma)
                 break
             except RuntimeError:
@@ -398,13 +408,24 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         R_b = tuple(Ti @ R @ Ti.T for R in design.R)
         S_b = tuple(T.T @ S @ T for S in design.S)
         M, _ = lyapunov_factors(bS.at(S_b, mid), bR.at(R_b, mid))
-        try:
-            t1 = time.perf_counter()
-            ctrl = reconstruct(parts_b, bR, bS, rates, g_d, R_b, S_b, M, solver=choice)
+        t1 = time.perf_counter()
+        try:  # explicit formulas: smooth in rho, so the matrices can be interpolated (docs/lpv.md)
+            if bR.constant and bS.constant:
+                # quadratic: lpvnorm's margins (1e-7) certified the explicit controller of the 2-point Wu example at
+                # only 2.815 = 1.135 x its level (2.4957 with margin 1e-9), the per-point SDP's at 2.4987 (measured)
+                raise RuntimeError("quadratic problem: the per-point SDP")
+            ctrl, route = reconstruct_explicit(parts_b, bR, bS, rates, g_d, R_b, S_b), "explicit"
+            log.append({"stage": "controller", "route": route, "gamma": g_d, "seconds": ctrl.seconds})
+        except RuntimeError as exc:  # e.g. ||D11|| >= gamma: one small SDP per grid point instead
+            log.append({"stage": "controller", "route": "explicit", "gamma": g_d, "failed": str(exc)})
+            try:
+                ctrl, route = reconstruct(parts_b, bR, bS, rates, g_d, R_b, S_b, M, solver=choice), "per-point SDP"
+                log.append({"stage": "controller", "route": route, "gamma": g_d, "seconds": ctrl.seconds})
+            except RuntimeError as exc2:
+                failures.append(f"back-off {b}: {exc}; {exc2}")
+                continue
+        finally:
             seconds["reconstruction"] = time.perf_counter() - t1
-        except RuntimeError as exc:
-            failures.append(f"back-off {b}: {exc}")
-            continue
         break
     if ctrl is None:
         raise SynthesisError("lpvsyn: no controller: " + "; ".join(failures))
@@ -412,11 +433,11 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
     seconds["backoff"] = time.perf_counter() - t0 - seconds.get("reconstruction", 0.0)
     seconds["total"] = time.perf_counter() - t_all
     say(f"controller at gamma = {g_d:.5g}", 1.0)
-    statuses = {design.status, best.status, *ctrl.statuses}
+    statuses = {design.status, best.status, *(st for st in ctrl.statuses if st != "explicit")}  # formulas: no solver
     return LPVSynResult(
         gamma=g_d, gamma_min=g_min, status="optimal" if statuses == {"optimal"} else "verified_inaccurate",
         controller=LPVController.from_grid(plant.rho, _unscaled(ctrl, T_u, T_y), plant.name), backoff_used=b,
         quadratic=bS.constant and bR.constant, constant_R=bR.constant, residuals=ctrl.residuals,
         coupling_margin=float(design.coupling_margin), seconds=seconds, log=log, gamma_lti=lo,
         lyapunov={"R": R_b, "S": S_b, "M": M, "T": T_x @ T, "basis_R": bR_all, "basis_S": bS_all, "rates": rates,
-                  "P_cl": ctrl.P_cl})
+                  "P_cl": ctrl.P_cl, "controller_route": route})

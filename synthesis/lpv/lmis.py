@@ -515,7 +515,7 @@ def reconstruct_explicit(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: S
     formulas use the same): C_K is the state-feedback gain C^ R^-1, and the matrices are smooth
     functions of rho because R, S and the plant are, with no per-point solve and no per-point
     factorisation. The per-point SDP of :func:`reconstruct` lands on the LMIs' boundary in coordinates
-    (I - S R) M'^-1 of its own, so neighbouring controllers differed by 64-1170 % and interpolating
+    (I - S R) M'^-1 of its own, so neighbouring A_K differed by 46-521 % and interpolating
     them was unstable at every in-between point of the Wu et al. example; these differ by 53-61 % and
     interpolate stably (measured; docs/lpv.md).
 

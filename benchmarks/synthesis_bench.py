@@ -23,6 +23,12 @@ Usage::
     python -m benchmarks.synthesis_bench [--quick] [--json PATH] [--cases 1:clarabel,2:clarabel,1:scs,2:scs]
         [--params FILE.toml] [--load-rate N_PER_S|arbitrary]
 
+``--dense-backends``: the package's dense interior-point solver (``synthesis.small_sdp``) beside CVXOPT's cone
+solver on the dense problems the shipped cases solve (recorded during one run of each: the Wu et al. example
+rate-bounded and quadratic, the latter infeasible at every level, and unless ``--skip-beam`` the beam's
+bounded-rate controller reconstruction), each solved ``--repeats`` times by both in this process: medians,
+ratios, optimum values and statuses.
+
 ``--quick`` loosens the bisection tolerance to 5 % (fewer solves) and verifies on 20 loads.
 The default is the paper's problem: ``--load-rate arbitrary`` (one Lyapunov matrix, one affine
 controller) on the paper's projection (``design_model_fit = 0``), what
@@ -106,6 +112,121 @@ def textbook_case() -> dict[str, Any]:
             "solves": len(res.log), "seconds_by_stage": res.seconds}
 
 
+def _record_dense_problems(run) -> list[tuple]:
+    """The arguments of every dense solve (``synthesis.small_sdp._pd_solve``) while ``run()`` runs."""
+    import synthesis.small_sdp as small_sdp
+
+    calls: list[tuple] = []
+    original = small_sdp._pd_solve
+
+    def recording(*args, **kwargs):
+        calls.append((args, kwargs))
+        return original(*args, **kwargs)
+
+    small_sdp._pd_solve = recording
+    try:
+        run()
+    except Exception:  # the infeasible case raises; its problems are what is wanted
+        pass
+    finally:
+        small_sdp._pd_solve = original
+    return calls
+
+
+def _compare_dense(args: tuple, kwargs: dict, repeats: int) -> dict[str, Any]:
+    """One recorded problem by small_sdp (its solve and, on failure, its certificate check) and by CVXOPT."""
+    import statistics
+
+    import numpy as np
+
+    import synthesis.small_sdp as small_sdp
+
+    blocks, Q, c, const, x0, max_iter, gap_tol, _ = args
+    n = x0.size
+
+    def ours():
+        x, status, its, ray = small_sdp._pd_solve(*args, **kwargs)
+        status, radius = small_sdp._infeasibility_verdict(blocks, n, status, c, ray)
+        return x if status not in ("error", "infeasible") else None, status, its, radius
+
+    def theirs():
+        x, status, its, Zs, used = small_sdp._cvxopt_solve(blocks, Q, c, n, gap_tol=gap_tol, feas_tol=1e-8,
+                                                            max_iter=max_iter)
+        status = small_sdp._CVXOPT_STATUS.get(status, "error")
+        radius = small_sdp.certificate_radius(used, Zs, n) if status == "infeasible" else float("nan")
+        return x if status == "optimal" else None, status, its, radius
+
+    def objective(x):
+        return None if x is None else float(0.5 * x @ Q @ x + c @ x + const)
+
+    def smallest_eig(x):  # of every F_j(x): >= 0 where the LMIs hold
+        if x is None:
+            return None
+        return min(float(np.linalg.eigvalsh(S0 + np.tensordot(x[idx], A, axes=1)).min())
+                   for S0, A, idx in small_sdp._used_blocks(blocks, n))
+
+    out: dict[str, Any] = {"n_vars": n, "block_rows": [b[0].shape[0] for b in small_sdp._used_blocks(blocks, n)],
+                           "kind": "feasibility" if kwargs.get("feasibility") else ("quadratic" if np.any(Q) else "linear")}
+    with small_sdp.one_blas_thread():
+        for name, solve in (("small_sdp", ours), ("cvxopt", theirs)):
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                x, status, its, radius = solve()
+                times.append(time.perf_counter() - t0)
+            out[name] = {"median_s": statistics.median(times), "status": status, "iterations": its,
+                         "objective": objective(x), "smallest_eig": smallest_eig(x), "certificate_radius": radius}
+    out["ratio_cvxopt_over_small_sdp"] = out["cvxopt"]["median_s"] / out["small_sdp"]["median_s"]
+    return out
+
+
+def dense_backends(repeats: int, with_beam: bool) -> dict[str, Any]:
+    """small_sdp against CVXOPT on the recorded dense problems of the shipped cases (module docstring)."""
+    import statistics
+
+    from synthesis.lpv import lpvsyn, wu1996
+
+    cases = {"textbook": lambda: lpvsyn(wu1996.plant()),
+             "textbook_quadratic": lambda: lpvsyn(wu1996.plant(), quadratic=True)}
+    if with_beam:
+        cases["beam_bounded_rate"] = lambda: run_case(1, "clarabel", False, DEFAULT_LOAD_RATE_N_PER_S, DesignParams())
+    out: dict[str, Any] = {"repeats": repeats, "cases": {}}
+    for name, run in cases.items():
+        problems = [_compare_dense(a, k, repeats) for a, k in _record_dense_problems(run)]
+        ours = sum(p["small_sdp"]["median_s"] for p in problems)
+        theirs = sum(p["cvxopt"]["median_s"] for p in problems)
+        rel = [abs(p["small_sdp"]["objective"] - p["cvxopt"]["objective"]) / max(1e-9, abs(p["cvxopt"]["objective"]))
+               for p in problems if p["small_sdp"]["objective"] is not None and p["cvxopt"]["objective"] is not None]
+        out["cases"][name] = {
+            "n_problems": len(problems), "small_sdp_s": ours, "cvxopt_s": theirs,
+            "ratio_cvxopt_over_small_sdp": theirs / ours if ours > 0 else float("nan"),
+            "median_problem_ratio": statistics.median(p["ratio_cvxopt_over_small_sdp"] for p in problems)
+            if problems else float("nan"),
+            "largest_relative_objective_difference": max(rel) if rel else None,
+            "statuses_agree": sum(p["small_sdp"]["status"] == p["cvxopt"]["status"] for p in problems),
+            "problems": problems}
+    return out
+
+
+def dense(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    out = dense_backends(args.repeats, not args.skip_beam)
+    Path(args.json).write_text(json.dumps({"dense_backends": out}, indent=2, default=float))
+    t = Table(title=f"dense solvers side by side (sums of per-problem medians of {args.repeats} runs)")
+    for col in ("case", "problems", "small_sdp s", "CVXOPT s", "CVXOPT / small_sdp", "median per problem",
+                "max rel. objective diff", "same status"):
+        t.add_column(col)
+    for name, c in out["cases"].items():
+        diff = c["largest_relative_objective_difference"]
+        t.add_row(name, str(c["n_problems"]), f"{c['small_sdp_s']:.3f}", f"{c['cvxopt_s']:.3f}",
+                  f"{c['ratio_cvxopt_over_small_sdp']:.2f}", f"{c['median_problem_ratio']:.2f}",
+                  "-" if diff is None else f"{diff:.1e}", f"{c['statuses_agree']}/{c['n_problems']}")
+    Console().print(t)
+    return 0
+
+
 def targets(args) -> int:
     from rich.console import Console
     from rich.table import Table
@@ -142,7 +263,10 @@ def targets(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.synthesis_bench", description=__doc__.splitlines()[0])
-    p.add_argument("--skip-beam", action="store_true", help="targets mode: the textbook example only")
+    p.add_argument("--skip-beam", action="store_true", help="targets and --dense-backends: the textbook example only")
+    p.add_argument("--dense-backends", action="store_true",
+                   help="the dense interior-point solver beside CVXOPT on the shipped cases' dense problems")
+    p.add_argument("--repeats", type=int, default=3, help="--dense-backends: runs per problem and solver (median)")
     p.add_argument("--quick", action="store_true", help="5 %% bisection tolerance, 20 verification loads")
     p.add_argument("--json", metavar="PATH", default="bench_synthesis.json", help="output JSON")
     p.add_argument("--cases", default=None, help=f"comma list of channels:solver, e.g. {DEFAULT_CASES} (the "
@@ -154,6 +278,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="parameter file (default: the paper's projection for --load-rate arbitrary, else the shipped "
                         "defaults)")
     args = p.parse_args(argv)
+    if args.dense_backends:
+        if args.repeats < 1:
+            print(f"--repeats: expected an integer >= 1, got {args.repeats}", file=sys.stderr)
+            return 2
+        return dense(args)
     if args.cases is None and args.load_rate is None and args.params is None and not args.quick:
         return targets(args)
     args.cases = args.cases or DEFAULT_CASES

@@ -357,8 +357,17 @@ def _cmd_lpvsyn(args: argparse.Namespace) -> int:
         res = lpvsyn(plant, quadratic=args.quadratic, constant_R=args.constant_R, solver=args.solver,
                      confirm_minimum=args.confirm_min, progress=_progress_printer(not args.json), **kw)
     except (SynthesisError, LPVError) as exc:
+        # "infeasible": the solver proved that no controller meets the LMIs (LPVInfeasible); "failed": none was found
+        status = getattr(exc, "status", "failed")
         if args.json:
-            print_json({"plant": args.plant, "gamma": None, "status": "failed", "error": str(exc)})
+            out = {"plant": args.plant, "gamma": None, "status": status, "error": str(exc)}
+            if status == "infeasible":
+                out["certificate_radius"] = exc.certificate_radius
+            print_json(out)
+        elif status == "infeasible":
+            print(f"lpvsyn: infeasible: {str(exc).removeprefix('lpvsyn: ')}. No controller can be certified with "
+                  f"these LMIs: change the weights, the rate bounds or the Lyapunov basis (the quadratic problem "
+                  f"is the most demanding)", file=sys.stderr)
         else:
             print(f"lpvsyn: {exc}", file=sys.stderr)
         return 1
@@ -402,6 +411,10 @@ def _cmd_lpvnorm(args: argparse.Namespace) -> int:
            "n_states_controller": K.n_states}
     if args.json:
         print_json(out)
+    elif res.status == "infeasible":
+        print(f"lpvnorm: infeasible: the analysis LMIs have no solution (the solver returned a certificate of "
+              f"infeasibility), so this closed loop has no bound of this form; largest frozen H-inf norm "
+              f"{res.max_frozen_hinf:.6g}; {res.seconds['total']:.1f} s", file=sys.stderr)
     else:
         print(f"lpvnorm = {res.gamma:.6g} ({res.status}; certified {res.certified}); largest frozen H-inf norm "
               f"{res.max_frozen_hinf:.6g}; design gamma {gamma_design:.6g}; {res.seconds['total']:.1f} s")

@@ -14,6 +14,19 @@ start) works on the dense n x n Schur complement, a few milliseconds per iterati
 :func:`min_norm_lmi_clarabel` is the same problem through Clarabel (a second-order cone for the
 norm), kept as the tests' cross-check. Nothing a solver returns is trusted: the caller re-checks the
 LMIs by eigenvalues at the returned ``h``.
+
+Infeasibility. When no iterate passes, the dual iterates are a candidate certificate of infeasibility,
+checked here (:func:`certificate_radius`): Z_j >= 0 (negative eigenvalues cut off), sum_j <S0_j, Z_j>
+< 0, and the adjoint sum_j <A_j[i], Z_j> small. Then for every x, sum_j <F_j(x), Z_j> = <S0, Z> +
+x' A*(Z) < 0 while max_i |x_i| is below the radius 1/||A*(Z)||_1 (Z scaled to <S0, Z> = -1), so no
+such x makes every F_j(x) positive semidefinite; the status is "infeasible" when that radius is at
+least :data:`INFEASIBLE_RADIUS`. At 16 of the 21 fixed levels of the quadratic Wu et al. problem the
+iterates' own candidates pass (radii 3e7 to 3e13). With the level a variable they do not (1e6: an
+infeasible-start method's dual iterates grow along the ray only slowly, and a Phase I in the same
+method stalled; measured), so a candidate that comes near enough is handed to CVXOPT's cone solver,
+whose homogeneous embedding returns a ray, checked the same way (:func:`_infeasibility_verdict`).
+Side by side on the shipped problems this method was faster than CVXOPT (``benchmarks.synthesis_bench
+--dense-backends``), which is why it solves and CVXOPT only searches for certificates.
 """
 
 from __future__ import annotations
@@ -29,7 +42,20 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 __all__ = ["affine_coefficients", "affine_lmi_blocks", "svec", "min_norm_lmi", "min_linear_lmi", "min_norm_lmi_clarabel",
-           "SmallSDPResult", "one_blas_thread"]
+           "min_linear_lmi_cvxopt", "certificate_radius", "INFEASIBLE_RADIUS", "SmallSDPResult", "one_blas_thread"]
+
+#: status "infeasible" needs a certificate that excludes every x with max_i |x_i| below this radius. The
+#: variables of the package's problems are bounded well below it (R and S of the synthesis by beta_max = 1e6,
+#: levels by 1e6 in the bisection); CVXOPT's certificates reached 9.5e7 on the level-free quadratic Wu et al.
+#: problem and 3e8-4e9 at its fixed levels (measured, ``--dense-backends``)
+INFEASIBLE_RADIUS = 1e7
+#: CVXOPT's feasibility tolerance for the certificate search: at its default (1e-7) the level-free quadratic
+#: Wu et al. certificate had a radius of about 1.5e7, at 1e-8 9.5e7 (measured)
+_CERTIFICATE_FEASTOL = 1e-8
+#: CVXOPT's iterations for it: the level-free quadratic Wu et al. certificate took 58, fixed levels 13-19
+_CERTIFICATE_MAX_ITER = 80
+#: the iterates' candidate certificate ratio up to which CVXOPT is asked for one (:func:`_infeasibility_verdict`)
+_RAY_HINT = 1e-4
 
 #: Clarabel's status -> the cvxpy names the rest of the package uses
 _STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
@@ -69,9 +95,12 @@ def svec(S: NDArray) -> NDArray:
 @dataclass(frozen=True)
 class SmallSDPResult:
     h: NDArray | None       # the solver's last iterate (None if it has none)
-    status: str             # cvxpy-style name; "error" for a numerical stop
+    status: str             # cvxpy-style name; "error" for a numerical stop, "infeasible" with a checked certificate
     seconds: float          # setup and solve
     iterations: int
+    #: status "infeasible": no x with max_i |x_i| below this satisfies the LMIs (inf: a constant block fails);
+    #: NaN for every other status
+    certificate_radius: float = float("nan")
 
 
 def one_blas_thread():
@@ -140,7 +169,10 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
     solver's KKT system with the dense PSD scalings takes tens. A block may be ``(S0, A, idx)``, A[k]
     the coefficient of x[idx[k]].
 
-    Returns (x, status, iterations):
+    Returns (x, status, iterations, ray); ``ray`` is (the smallest ||A*(Z)||_1 / -<S0, Z> of the dual iterates,
+    inf if <S0, Z> stayed >= 0; those Z or None): a candidate certificate of infeasibility, its ratio the
+    reciprocal of its radius (:func:`certificate_radius`; Z stays positive definite), small when the dual
+    iterates move along a certificate. The statuses:
     - "optimal": small residuals, a duality gap below ``gap_tol`` x |objective| (floored at 1e-9), and
       every S0_j + A_j(x) + ``slack`` I itself passes a Cholesky test (feasibility mode: the first x that
       passes). An optimum on the boundary is approached from either side, so a caller that built a
@@ -154,10 +186,10 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
     n = x.size
     blocks = [b if len(b) == 3 else (b[0], b[1], np.arange(n)) for b in blocks]
     if not all(_positive_definite(S0) for S0, _, idx in blocks if len(idx) == 0):
-        return x, "infeasible", 0
+        return x, "infeasible", 0, (0.0, None)
     blocks = [b for b in blocks if len(b[2])]  # constant blocks: checked once, above
     if n == 0 or not blocks:
-        return x, ("optimal" if n == 0 else "user_limit"), 0
+        return x, ("optimal" if n == 0 else "user_limit"), 0, (np.inf, None)
     nu = sum(S0.shape[0] for S0, _, _ in blocks)
 
     def F(xv):
@@ -182,11 +214,12 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
         return np.inf if lam >= 0.0 else -1.0 / lam
 
     best = None  # (x, gap ratio) of the last iterate whose F(x) passed the Cholesky test
+    ray = (np.inf, None)  # the smallest ||A*(Z)||_1 / -<S0, Z> of the iterates and their Z (see the Returns)
 
     def finish(it):
         if best is None:
-            return x, "error", it
-        return best[0], ("optimal_inaccurate" if best[1] <= 1e3 * gap_tol else "user_limit"), it
+            return x, "error", it, ray
+        return best[0], ("optimal_inaccurate" if best[1] <= 1e3 * gap_tol else "user_limit"), it, ray
 
     Fx = F(x)
     scale = 1.0 + max(float(np.abs(S).max()) for S in Fx)
@@ -194,7 +227,7 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
     for S in Fx:
         lam = float(np.linalg.eigvalsh(S).min()) if np.all(np.isfinite(S)) else -np.inf
         if not np.isfinite(lam):
-            return x, "error", 0
+            return x, "error", 0, ray
         Ss.append(S + max(0.0, 0.1 * scale - lam) * np.eye(S.shape[0]) if lam < 0.1 * scale else S.copy())
     Zs = [np.eye(S.shape[0]) for S in Ss]
     obj_scale = 1.0 + float(np.abs(c).max()) + float(np.abs(Q).max())
@@ -203,7 +236,11 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
         try:
             Fx = F(x)
             r_p = [S - Fv for S, Fv in zip(Ss, Fx)]                   # S - F(x)
-            r_d = Q @ x + c - Fadj(Zs)
+            adj_Z = Fadj(Zs)
+            r_d = Q @ x + c - adj_Z
+            dual = -sum(float(np.vdot(S0, Z)) for (S0, _, _), Z in zip(blocks, Zs))
+            if dual > 0 and float(np.abs(adj_Z).sum()) / dual < ray[0]:  # Z > 0 throughout: a candidate certificate
+                ray = (float(np.abs(adj_Z).sum()) / dual, Zs)
             mu = sum(float(np.vdot(S, Z)) for S, Z in zip(Ss, Zs)) / nu
             p_inf = max(float(np.abs(r).max()) for r in r_p) / scale
             d_inf = float(np.abs(r_d).max()) / obj_scale
@@ -212,13 +249,13 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
             feasible = all(_positive_definite(Fv + slack * np.eye(Fv.shape[0]) if slack else Fv) for Fv in Fx)
             if feasible:
                 if feasibility:
-                    return x, "optimal", it
+                    return x, "optimal", it, ray
                 gap = nu * mu / max(1e-9, abs(objective(x)))
                 # the dual residual grows again near the end of ill-conditioned problems (2e-5 measured); it only
                 # loosens the gap as a bound, the constraints are what the Cholesky test checked
                 best = (x, gap if d_inf <= 1e-4 else np.inf)
                 if p_inf <= feas_tol and d_inf <= 1e-4 and gap <= gap_tol:
-                    return x, "optimal", it
+                    return x, "optimal", it, ray
             if it > 1 and a < 1e-4:  # stalled (the last iterates of an ill-conditioned problem)
                 return finish(it)
             Sinv = [np.linalg.inv(S) for S in Ss]
@@ -268,6 +305,126 @@ def _pd_iterate(blocks, Q, c, const, x, max_iter, gap_tol, feas_tol, feasibility
     return finish(max_iter)
 
 
+def _used_blocks(blocks, n: int) -> list:
+    """The blocks as (S0, A, idx), the constant ones left out."""
+    full = [b if len(b) == 3 else (b[0], b[1], np.arange(n)) for b in blocks]
+    return [b for b in full if len(b[2])]
+
+
+def _adjoint(blocks, Zs, n: int) -> NDArray:
+    """A*(Z)_i = sum_j <A_j[i], Z_j>."""
+    out = np.zeros(n)
+    for (_, A, idx), Z in zip(blocks, Zs):
+        out[idx] += A.reshape(len(idx), -1) @ Z.ravel()
+    return out
+
+
+def certificate_radius(blocks, Zs: Sequence[NDArray], n_vars: int) -> float:
+    """How far a candidate dual ray ``Zs`` proves S0_j + sum_i x_i A_j[i] >= 0 (every j) impossible.
+
+    ``blocks``: (S0, A, idx) as :func:`_pd_solve` takes them (constant blocks left out), ``Zs`` one
+    symmetric matrix per block. Each Z_j is made positive semidefinite (its negative eigenvalues set to
+    0) and the pair scaled to sum_j <S0_j, Z_j> = -1; with r = A*(Z), any x with every block positive
+    semidefinite has 0 <= -1 + x'r <= -1 + max_i |x_i| ||r||_1. Returns 1 / ||r||_1 (inf if r = 0): no
+    x with max_i |x_i| below it satisfies the LMIs; 0 when <S0, Z> >= 0 (no certificate).
+    """
+    Zc = []
+    for Z in Zs:
+        w, V = np.linalg.eigh((Z + Z.T) / 2)
+        Zc.append((V * np.maximum(w, 0.0)) @ V.T)
+    s = sum(float(np.vdot(S0, Z)) for (S0, _, _), Z in zip(blocks, Zc))
+    if not (np.isfinite(s) and s < 0):
+        return 0.0
+    r1 = float(np.abs(_adjoint(blocks, Zc, n_vars)).sum()) / -s
+    return np.inf if r1 == 0.0 else 1.0 / r1
+
+
+def _cvxopt_solve(blocks, Q, c, n: int, *, gap_tol: float, feas_tol: float, max_iter: int):
+    """min 1/2 x'Qx + c'x subject to S0_j + sum_i x_i A_j[i] >= 0 by CVXOPT (conelp, or coneqp when Q != 0).
+
+    Returns (x or None, CVXOPT's status, iterations, Z per block or None, the blocks used). Variables that no
+    block holds are fixed at 0 (CVXOPT needs [G] of full column rank; their cost makes the problem
+    unbounded, which the caller's status says).
+    """
+    import cvxopt
+    from cvxopt import solvers
+
+    blocks = _used_blocks(blocks, n)
+    used = np.unique(np.concatenate([idx for _, _, idx in blocks])) if blocks else np.zeros(0, dtype=int)
+    col = np.full(n, -1)
+    col[used] = np.arange(used.size)
+    rows = sum(S0.shape[0] ** 2 for S0, _, _ in blocks)
+    G, h, at = np.zeros((rows, used.size)), np.zeros(rows), 0
+    for S0, A, idx in blocks:
+        m = S0.shape[0]
+        # s = h - G x = F(x); a symmetric matrix in column-major order is its row-major ravel
+        G[at:at + m * m, col[idx]] = -A.reshape(len(idx), m * m).T
+        h[at:at + m * m] = S0.ravel()
+        at += m * m
+    dims = {"l": 0, "q": [], "s": [S0.shape[0] for S0, _, _ in blocks]}
+    opts = {"show_progress": False, "maxiters": int(max_iter), "abstol": 1e-12, "reltol": float(gap_tol),
+            "feastol": float(feas_tol)}
+    cu = cvxopt.matrix(np.asarray(c, dtype=float)[used])
+    if Q is not None and np.any(Q):
+        sol = solvers.coneqp(cvxopt.matrix(np.asarray(Q, dtype=float)[np.ix_(used, used)]), cu, cvxopt.matrix(G),
+                             cvxopt.matrix(h), dims, options=opts)
+    else:
+        sol = solvers.conelp(cu, cvxopt.matrix(G), cvxopt.matrix(h), dims, options=opts)
+    x = None
+    if sol["x"] is not None:
+        x = np.zeros(n)
+        x[used] = np.asarray(sol["x"]).ravel()
+    Zs = None
+    if sol["z"] is not None:
+        z, Zs, at = np.asarray(sol["z"]).ravel(), [], 0
+        for S0, _, _ in blocks:
+            m = S0.shape[0]
+            Z = z[at:at + m * m].reshape(m, m)  # column-major lower triangle: the upper one of this view
+            Zs.append(np.triu(Z) + np.triu(Z, 1).T)
+            at += m * m
+    return x, sol["status"], int(sol["iterations"]), Zs, blocks
+
+
+def _infeasibility_verdict(blocks, n: int, status: str, c: NDArray, ray: tuple = (0.0, None)) -> tuple[str, float]:
+    """(status, certificate radius): "error" becomes "infeasible" when a certificate passes
+    :func:`certificate_radius` at :data:`INFEASIBLE_RADIUS`; any other status is returned as it is (the
+    radius inf for "infeasible", a constant block that fails, else NaN).
+
+    First the candidate of the iterates (``ray`` from :func:`_pd_solve`): at the fixed levels of the
+    quadratic Wu et al. problem it reached ratios of 3.5e-14 to 1.5e-5, radii up to 3e13, and it costs
+    nothing. If it falls short but its ratio is at most :data:`_RAY_HINT`, CVXOPT searches (with the
+    problem's linear cost ``c``, as the level-free problem needs: without it CVXOPT ran out of its
+    iterations there, with it it returned a ray in 58; with no cost when the linear part alone is
+    unbounded, a quadratic objective left out). Measured ratios: 1.2e-6 on the level-free quadratic Wu
+    et al. problem; 0.16 to inf on the feasible Wu et al. solves; on failed analysis solves where CVXOPT
+    found certificates 1.3e-8 to 5.5e-4, and where it found none (100 iterations, ~4.7 s each) 6.6e-5
+    to 1.5, so the hint keeps most of that cost off solves that would end in "error" anyway.
+    """
+    if status != "error":
+        return status, (np.inf if status == "infeasible" else float("nan"))
+    ratio, Zs = ray
+    if Zs is not None:
+        radius = certificate_radius(_used_blocks(blocks, n), Zs, n)
+        if radius >= INFEASIBLE_RADIUS:
+            return "infeasible", radius
+    if not ratio <= _RAY_HINT:
+        return status, float("nan")
+    costs = [np.asarray(c, dtype=float), np.zeros(n)] if np.any(c) else [np.zeros(n)]
+    for cost in costs:
+        try:
+            _, st, _, Zc, used = _cvxopt_solve(blocks, None, cost, n, gap_tol=1e-7, feas_tol=_CERTIFICATE_FEASTOL,
+                                               max_iter=_CERTIFICATE_MAX_ITER)
+        except (ValueError, ArithmeticError):  # CVXOPT's rank test or a singular KKT system: no verdict
+            break
+        if st == "primal infeasible" and Zc is not None:
+            radius = certificate_radius(used, Zc, n)
+            if radius >= INFEASIBLE_RADIUS:
+                return "infeasible", radius
+        if st != "dual infeasible":  # the cost-free search only for a linear part that is unbounded alone
+            break
+    return status, float("nan")
+
+
 def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callable[[NDArray], NDArray], n_vars: int,
                  *, margin: float, gap_tol: float = 1e-6, max_iter: int = 100, x0: NDArray | None = None,
                  ) -> SmallSDPResult:
@@ -276,8 +433,8 @@ def min_norm_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callab
     ``lmis`` and ``objective`` are numpy functions affine in ``h`` (length ``n_vars``); the matrices of
     ``lmis`` are symmetrised. :func:`_pd_solve` from ``x0`` (default 0; need not be feasible), stopped
     when the duality gap is below ``gap_tol`` x ||objective||^2 and the residuals are small, or after
-    ``max_iter`` iterations (status "user_limit"). ``h`` is None only for status "error"; whether
-    the LMIs hold at ``h`` is for the caller to check.
+    ``max_iter`` iterations (status "user_limit"). ``h`` is None only for statuses "error" and "infeasible"
+    (a checked certificate, as :func:`min_linear_lmi`); whether the LMIs hold at ``h`` is for the caller to check.
     """
     with one_blas_thread():
         return _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0)
@@ -294,10 +451,11 @@ def _min_norm_lmi(lmis, objective, n_vars, margin, gap_tol, max_iter, x0) -> Sma
     w = 1.0 / max(float(r @ r), float(np.sum(F * F)) / max(n_vars, 1), 1e-300)
     blocks = [(-L0 - margin * np.eye(L0.shape[0]), -A, idx) for L0, A, idx in lin]
     # the optimum lies on the LMIs' boundary: 1e-3 of the margin may be spent on approaching it from outside
-    h, status, its = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x, max_iter,
-                               gap_tol, 1e-9, slack=1e-3 * margin)
+    h, status, its, ray = _pd_solve(blocks, 2.0 * w * (F.T @ F), 2.0 * w * (F.T @ f0), w * float(f0 @ f0), x,
+                                    max_iter, gap_tol, 1e-9, slack=1e-3 * margin)
+    status, radius = _infeasibility_verdict(blocks, n_vars, status, F.T @ f0, ray)
     return SmallSDPResult(h=h if status not in ("error", "infeasible") else None, status=status,
-                          seconds=time.perf_counter() - t_start, iterations=its)
+                          seconds=time.perf_counter() - t_start, iterations=its, certificate_radius=radius)
 
 
 def min_linear_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | None, n_vars: int, *,
@@ -307,19 +465,50 @@ def min_linear_lmi(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | No
 
     ``c=None``: a feasibility problem; it stops at the first iterate where every matrix passes a Cholesky
     test (status "optimal"). Otherwise :func:`_pd_solve` to a duality gap of ``gap_tol`` x |c'x| (floored
-    at 1e-9); its statuses are documented there. ``slack``: a violation the answer may have (the caller
-    built a larger margin into ``lmis``: pass a small fraction of it).
-    ``h`` is None only for status "error"; the caller checks the LMIs at it.
+    at 1e-9); its statuses are documented there, and "error" (no iterate passed) becomes "infeasible" when a
+    certificate of infeasibility is found and checked (module docstring; ``certificate_radius`` of the result).
+    ``slack``: a violation the answer may have (the caller built a larger margin into ``lmis``: pass a small
+    fraction of it). ``h`` is None only for statuses "error" and "infeasible"; the caller checks the LMIs at it.
     """
     t_start = time.perf_counter()
     with one_blas_thread():
         blocks = [(-L0, -A, idx) for L0, A, idx in affine_lmi_blocks(lmis, n_vars)]
         x = np.zeros(n_vars) if x0 is None else np.asarray(x0, dtype=float).copy()
         cc = np.zeros(n_vars) if c is None else np.asarray(c, dtype=float)
-        h, status, its = _pd_solve(blocks, np.zeros((n_vars, n_vars)), cc, 0.0, x, max_iter, gap_tol, 1e-9,
-                                   feasibility=c is None, slack=slack)
+        h, status, its, ray = _pd_solve(blocks, np.zeros((n_vars, n_vars)), cc, 0.0, x, max_iter, gap_tol, 1e-9,
+                                        feasibility=c is None, slack=slack)
+        status, radius = _infeasibility_verdict(blocks, n_vars, status, cc, ray)
     return SmallSDPResult(h=h if status not in ("error", "infeasible") else None, status=status,
-                          seconds=time.perf_counter() - t_start, iterations=its)
+                          seconds=time.perf_counter() - t_start, iterations=its, certificate_radius=radius)
+
+
+#: CVXOPT's status -> the names of :func:`_pd_solve`
+_CVXOPT_STATUS = {"optimal": "optimal", "primal infeasible": "infeasible", "dual infeasible": "unbounded",
+                  "unknown": "user_limit"}
+
+
+def min_linear_lmi_cvxopt(lmis: Callable[[NDArray], Sequence[NDArray]], c: NDArray | None, n_vars: int, *,
+                          gap_tol: float = 1e-7, feas_tol: float = 1e-8, max_iter: int = 100) -> SmallSDPResult:
+    """:func:`min_linear_lmi` by CVXOPT's cone solver (the tests' and the benchmark's cross-check).
+
+    Statuses: CVXOPT's, renamed ("optimal", "infeasible", "unbounded", "user_limit" for its "unknown");
+    "infeasible" only when its dual ray also passes :func:`certificate_radius` at :data:`INFEASIBLE_RADIUS`
+    (else "infeasible_inaccurate"). ``h`` is CVXOPT's x; whether the LMIs hold there is the caller's check.
+    """
+    t_start = time.perf_counter()
+    with one_blas_thread():
+        blocks = [(-L0, -A, idx) for L0, A, idx in affine_lmi_blocks(lmis, n_vars)]
+        if not all(_positive_definite(S0) for S0, _, idx in blocks if len(idx) == 0):
+            return SmallSDPResult(None, "infeasible", time.perf_counter() - t_start, 0, np.inf)
+        cc = np.zeros(n_vars) if c is None else np.asarray(c, dtype=float)
+        x, st, its, Zs, used = _cvxopt_solve(blocks, None, cc, n_vars, gap_tol=gap_tol, feas_tol=feas_tol,
+                                             max_iter=max_iter)
+        status, radius = _CVXOPT_STATUS.get(st, "error"), float("nan")
+        if status == "infeasible":
+            radius = certificate_radius(used, Zs, n_vars)
+            status = "infeasible" if radius >= INFEASIBLE_RADIUS else "infeasible_inaccurate"
+    return SmallSDPResult(h=x if status in ("optimal", "user_limit") else None, status=status,
+                          seconds=time.perf_counter() - t_start, iterations=its, certificate_radius=radius)
 
 
 def min_norm_lmi_clarabel(lmis: Callable[[NDArray], Sequence[NDArray]], objective: Callable[[NDArray], NDArray],

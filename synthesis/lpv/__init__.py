@@ -1,14 +1,15 @@
 """General LPV synthesis and analysis on a parameter grid (docs/lpv.md).
 
 - :class:`GriddedLPV`: state-space data on a grid of rho, partition (w, u; z, y), rate bounds, basis.
-- :func:`lpvsyn`: rate-bounded or quadratic H-inf output-feedback synthesis; :class:`LPVSynResult`.
+- :func:`lpvsyn`: rate-bounded or quadratic H-inf output-feedback synthesis; :class:`LPVSynResult`;
+  :class:`LPVInfeasible` when the solver proves the LMIs infeasible.
 - :func:`lpvnorm`: induced L2 gain bound of a closed loop (rate-bounded BRL); :class:`LPVNormResult`.
 - :func:`load_plant`, :func:`save_plant`, :func:`load_controller`, :func:`save_controller`: the ``.npz`` files.
 """
 
 from synthesis.lpv.system import GriddedLPV, LPVError, affine_basis, constant_basis, trig_basis
-from synthesis.lpv.syn import LPVController, LPVSynResult, lpvsyn
+from synthesis.lpv.syn import LPVController, LPVInfeasible, LPVSynResult, lpvsyn
 from synthesis.lpv.norm import LPVNormResult, lpvnorm
 
 __all__ = ["GriddedLPV", "LPVError", "affine_basis", "constant_basis", "trig_basis", "LPVController", "LPVSynResult",
-           "lpvsyn", "LPVNormResult", "lpvnorm"]
+           "LPVInfeasible", "lpvsyn", "LPVNormResult", "lpvnorm"]

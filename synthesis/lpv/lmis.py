@@ -183,10 +183,18 @@ class GridLMISolution:
     coupling_margin: float = float("nan")  # smallest eigenvalue of [R, alpha I; alpha I, S] over the grid
     alpha: float = 1.0  # the alpha of that coupling
     build_seconds: float = 0.0
+    #: status "infeasible" (dense solver): the checked certificate excludes every solution whose entries (the
+    #: level included when it is a variable) are below this in magnitude; NaN otherwise
+    certificate_radius: float = float("nan")
 
     @property
     def feasible(self) -> bool:
         return self.R is not None
+
+    @property
+    def infeasible(self) -> bool:
+        """The solver proved the LMIs infeasible (a certificate of infeasibility), not merely unsolved."""
+        return self.status == "infeasible"
 
     def R_at(self, bR: Basis, i: int) -> NDArray:
         return bR.at(self.R, i)
@@ -337,7 +345,7 @@ def _solve_synthesis_lmi_dense(parts, bR: Basis, bS: Basis, rates, gamma, alpha,
     dt = out.seconds
     if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
         return GridLMISolution(out.status, float(gamma) if gamma is not None else float("nan"), None, None, dt,
-                               float("nan"), build_seconds=build)
+                               float("nan"), build_seconds=build, certificate_radius=out.certificate_radius)
     R_k, S_k, g_val = unpack(out.h)
     Rv, Sv = tuple(R_k), tuple(S_k)
     res, coup = synthesis_residual(parts, bR, bS, rates, g_val, Rv, Sv, alpha, proj, r_points, coupling_points)
@@ -574,10 +582,18 @@ class AnalysisSolution:
     seconds: float
     residual: float
     build_seconds: float = 0.0
+    #: status "infeasible" (dense solver): the radius of the checked certificate (see GridLMISolution); NaN otherwise
+    certificate_radius: float = float("nan")
 
     @property
     def certified(self) -> bool:
         return self.P is not None
+
+    @property
+    def infeasible(self) -> bool:
+        """The solver proved the BRL infeasible (a certificate of infeasibility; at a given level, or at every
+        level when the level was minimised), not merely unsolved."""
+        return self.status == "infeasible"
 
 
 def _analysis_blocks(loops: Sequence[Sequence[tuple]], bP: Basis, rates, P_k, gamma, lib) -> list:
@@ -678,7 +694,8 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
     build = time.perf_counter() - t_build
     out = min_linear_lmi(lmis, c, n_vars, slack=slack)
     if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
-        return AnalysisSolution(out.status, float("nan"), None, out.seconds, float("nan"), build)
+        return AnalysisSolution(out.status, float("nan"), None, out.seconds, float("nan"), build,
+                                out.certificate_radius)
     P_k, g_val = unpack(out.h)
     Pv = tuple(P_k)
     res = analysis_residual(loops, bP, rates, Pv, g_val, positivity_points=positivity_points)

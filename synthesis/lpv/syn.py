@@ -195,10 +195,34 @@ def _unscaled(k: GridController, T_u: list[NDArray], T_y: list[NDArray]) -> Grid
     return dataclasses.replace(k, B=B, C=C, D=D)
 
 
+class LPVInfeasible(SynthesisError):
+    """The synthesis LMIs are infeasible: the solver returned a certificate of infeasibility (a verdict, not a
+    numerical failure). ``status`` is "infeasible"; ``certificate_radius``: the certificate excludes every
+    solution whose entries (R, S and the level) are below it in magnitude (NaN when the solver is reached
+    through cvxpy, whose certificate is the solver's own)."""
+
+    status = "infeasible"
+
+    def __init__(self, message: str, certificate_radius: float = float("nan")):
+        super().__init__(message)
+        self.certificate_radius = float(certificate_radius)
+
+
+def _problem_name(bR, bS) -> str:
+    if bR.constant and bS.constant:
+        return "quadratic"
+    return "rate-bounded (constant R)" if bR.constant else "rate-bounded"
+
+
+def _radius_text(radius: float, what: str) -> str:
+    return f"; it excludes every solution whose entries, {what}, are below {radius:.2g} in magnitude" \
+        if math.isfinite(radius) else ""
+
+
 def _feasible(parts, bR, bS, rates, g, beta_max, choice, log):
     sol = solve_synthesis_lmi(parts, bR, bS, rates, g, beta_max=beta_max, solver=choice)
     log.append({"stage": "feasibility", "gamma": g, "status": sol.status, "feasible": sol.feasible,
-                "seconds": sol.seconds})
+                "seconds": sol.seconds, **({"certificate_radius": sol.certificate_radius} if sol.infeasible else {})})
     return sol
 
 
@@ -215,15 +239,27 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
     say(f"frozen LTI lower bound {lo:.5g}; minimising gamma", 0.05)
     first = solve_synthesis_lmi(parts, bR, bS, rates, None, beta_max=beta_max, solver=choice)
     log.append({"stage": "min_gamma", "gamma": first.gamma, "status": first.status, "feasible": first.feasible,
-                "seconds": first.seconds, "build_seconds": first.build_seconds})
+                "seconds": first.seconds, "build_seconds": first.build_seconds,
+                **({"certificate_radius": first.certificate_radius} if first.infeasible else {})})
     if first.feasible and (first.status == "optimal" or not confirm):
         return first.gamma, first, lo
+    if first.infeasible:  # the level is a variable of this problem: no level works, nothing to bisect
+        raise LPVInfeasible(f"lpvsyn: the {_problem_name(bR, bS)} LMIs are infeasible at every level: the solver "
+                            f"returned a certificate of infeasibility (level free"
+                            f"{_radius_text(first.certificate_radius, 'the level included')})",
+                            first.certificate_radius)
     start = first.gamma if math.isfinite(first.gamma) and first.gamma > lo else max(2 * lo, 1.0)
     try:
         b = smallest_level(lambda g: _feasible(parts, bR, bS, rates, g, beta_max, choice, log), rtol=gamma_rtol,
                            first=first, start=start, lo=lo, step=2.0, max_solves=40, say=say)
     except NoFeasibleLevel as exc:
-        raise SynthesisError(f"lpvsyn: {exc}; last: {log[-1]}") from None
+        last = log[-1]
+        if last["status"] == "infeasible":  # feasible at g means feasible above g: every level up to it fails
+            radius = last.get("certificate_radius", float("nan"))
+            raise LPVInfeasible(f"lpvsyn: the {_problem_name(bR, bS)} LMIs are infeasible at every level up to "
+                                f"{last['gamma']:.3g}: the solver returned a certificate of infeasibility at that "
+                                f"level{_radius_text(radius, 'R and S')} ({exc})", radius) from None
+        raise SynthesisError(f"lpvsyn: {exc}; last: {last}") from None
     return b.hi, b.best, lo
 
 
@@ -356,8 +392,12 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
 
     Raises
     ------
+    LPVInfeasible
+        (a SynthesisError, ``status`` "infeasible") When the solver proves the LMIs infeasible: the
+        minimising solve (the level a variable: no level works), or the highest level the search tried.
     SynthesisError
-        When no level up to 1e6 is feasible, or the controller cannot be reconstructed at any back-off.
+        When no level up to 1e6 is shown feasible otherwise, or the controller cannot be reconstructed at
+        any back-off.
     """
     if not (math.isfinite(backoff) and backoff >= 1.0) or any(not b >= 1.0 for b in backoff_retry):
         raise ValueError(f"backoff: expected a number >= 1, got {backoff} (retries {backoff_retry})")

@@ -288,6 +288,10 @@ def _print_verify_table(r: dict) -> None:
     t.add_row("max frozen H-inf norm, discrete (ZOH + delay)", f"{r['max_frozen_hinf_discrete']:.4g}",
               ok(r["discrete_certified"]))
     cert = r["certificate"]
+    t.add_row("certificate for every load (the controller as the runtime evaluates it)",
+              f"at {cert['level']:.4g}" if cert.get("every_load") else cert.get("interval_error", "not proven")
+              if "interval_min_margin" not in cert else
+              f"not proven: fails near {cert['interval_worst_load_N']:.0f} N", ok(cert.get("every_load", False)))
     if "dense_grid_residual" in cert:
         t.add_row(f"certificate between grid loads ({cert['dense_grid_points']} loads)",
                   f"{cert['dense_grid_residual']:.3g} at {cert['dense_grid_worst_load_N']:.0f} N", "")

@@ -99,6 +99,13 @@ class SynthesisOptions:
     # in the spectral norm (the dense solver, 13.9 s on the defaults) or the Frobenius norm (Clarabel, 49 s:
     # the shipped controller_default.npz's); synthesis.lmi.reconstruct_rate_bounded, docs/synthesis.md
     reconstruction: str = "spectral"
+    # bounded-rate route: knots added (halving the segments whose proof fails, the controller evaluated by
+    # the reconstruction formula there) until the BRL at ``certify_level`` x gamma is proven for every load
+    # with the controller the runtime evaluates (affine between knots; synthesis.lpv.certificate), up to
+    # ``max_knots``; False: the knots are the rate grid's
+    refine_knots: bool = True
+    certify_level: float = 1.01
+    max_knots: int = 33
 
     def __post_init__(self) -> None:
         if self.backoff < 1.0 or any(b < 1.0 for b in self.backoff_retry):
@@ -495,8 +502,13 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
     if ctrl is None:
         raise SynthesisError("rate-bounded synthesis failed: " + "; ".join(failures))
     seconds["design_lmi"] = time.perf_counter() - t0
-    say(f"design level gamma = {gamma_d:.4g} (|dF_x/dt| <= {options.load_rate_N_per_s:g} N/s)", 0.9)
     lams = np.linspace(0.0, 1.0, grid)
+    proof = None
+    if options.refine_knots:
+        t1 = time.perf_counter()
+        ctrl, lams, proof = _refined(vb, ctrl, lams, rate, options.certify_level * gamma_d, options.max_knots, say)
+        seconds["knot_refinement"] = time.perf_counter() - t1
+    say(f"design level gamma = {gamma_d:.4g} (|dF_x/dt| <= {options.load_rate_N_per_s:g} N/s)", 0.9)
     knots = [float(gp.F_x_min + lam * (gp.F_x_max - gp.F_x_min)) for lam in lams]
     knots[0], knots[-1] = float(gp.F_x_min), float(gp.F_x_max)  # exact ends: the artifact checks them
     ctrls = []
@@ -522,4 +534,42 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
         beta_used=beta_used, seconds=seconds, bisection=log, options=options, backoff_used=backoff, knots=knots,
         projection={"W": np.linalg.inv(T2) @ coords["W"], "V": coords["V"] @ T2,
                     "omega_0": options.omega_0, "y_scale": coords["y_scale"], "X_cl": X_cl[0], "X_cl_1": X_cl[1],
-                    "rate_scaled": rate, "grid": lams})
+                    "rate_scaled": rate, "grid": lams, "interval_proof": proof})
+
+
+def _refined(verts: list[Vertex], ctrl, lams: NDArray, rate: float, level: float, max_knots: int, say):
+    """The controller on knots where the BRL at ``level`` is proven for every load between them
+    (``synthesis.lpv.certificate.refine_knots``), with the affine P_cl(lam) of the reconstruction.
+
+    Returns (GridController on the knots, knots (normalised loads), proof summary). The proof runs in
+    coordinates where P_cl(1/2) = I (a congruence: the BRL's sign is the same, its bound tighter).
+    """
+    from synthesis.lmi import _interpolated, closed_loop
+    from synthesis.lpv.certificate import brl_matrix, refine_knots
+    from synthesis.lpv.lmis import GridController
+
+    P0, P1 = ctrl.P_cl[0], ctrl.P_cl[-1] - ctrl.P_cl[0]
+    w, U = np.linalg.eigh(P0 + 0.5 * P1)
+    T = U / np.sqrt(w)
+    Ti = np.linalg.inv(T)
+
+    def loop_at(lam):
+        A, B, C, D = closed_loop(_interpolated(verts[0], verts[1], lam), *ctrl.at(lam))
+        return Ti @ A @ T, Ti @ B, C @ T, D
+
+    knots, margins = refine_knots(lams, loop_at, lambda lam: T.T @ (P0 + lam * P1) @ T, (rate, -rate), level,
+                                  max_knots=max_knots, progress=lambda m: say(f"knot refinement: {m}", 0.85))
+    Ks = [ctrl.at(k) for k in knots]
+    proven = all(m > 0 for m, _ in margins)
+    worst = int(np.argmin([m for m, _ in margins]))
+    proof = {"proven": proven, "level": level, "knots": len(knots), "min_margin": float(margins[worst][0]),
+             "worst_lam": float(margins[worst][1])}
+    say(f"knot refinement: {len(knots)} knots, BRL at {level:.4g} proven for every load: {proven}", 0.88)
+    k = GridController(A=np.stack([K[0] for K in Ks]), B=np.stack([K[1] for K in Ks]), C=np.stack([K[2] for K in Ks]),
+                       D=np.stack([K[3] for K in Ks]), A_rate=np.zeros((len(knots),) + Ks[0][0].shape),
+                       residuals=tuple(max(float(np.linalg.eigvalsh(brl_matrix(*loop_at(lam), T.T @ (P0 + lam * P1) @ T,
+                                                                                T.T @ P1 @ T, nu, level)).max())
+                                           for nu in (rate, -rate)) for lam in knots),
+                       statuses=(ctrl.statuses[0],) * len(knots), seconds=ctrl.seconds,
+                       P_cl=tuple(P0 + lam * P1 for lam in knots), at=ctrl.at)
+    return k, np.asarray(knots), proof

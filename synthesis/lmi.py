@@ -434,11 +434,18 @@ def reconstruct_rate_bounded(vertices: Sequence[Vertex], Y: NDArray, X0: NDArray
         raise RuntimeError(f"rate-bounded controller reconstruction: the gridded BRL does not hold a posteriori "
                            f"(largest eigenvalue {max(residuals):.3g}, solver status {status!r})")
     Ks = [_controller_from_hats(v, X, Y, M, N, *hats_at(h0, h1, lam)) for lam, v, X, N in zip(lams, parts, Xs, Ns)]
+
+    def controller_at(lam: float) -> tuple:
+        """(A_K, B_K, C_K, D_K) of the reconstruction formula at any normalised load (not only the grid)."""
+        X = X0 + lam * X1
+        N = (np.eye(n) - X @ Y) @ MinvT
+        return _controller_from_hats(_interpolated(v0, v1, lam), X, Y, M, N, *hats_at(h0, h1, lam))
+
     return GridController(A=np.stack([k[0] for k in Ks]), B=np.stack([k[1] for k in Ks]),
                           C=np.stack([k[2] for k in Ks]), D=np.stack([k[3] for k in Ks]),
                           A_rate=np.zeros((grid, n, n)), residuals=residuals, statuses=(status,) * grid,
                           seconds=time.perf_counter() - t0,
-                          P_cl=tuple(_closed_loop_lyapunov(X, Y, M, N) for X, N in zip(Xs, Ns)))
+                          P_cl=tuple(_closed_loop_lyapunov(X, Y, M, N) for X, N in zip(Xs, Ns)), at=controller_at)
 
 
 def rs_balancing(R: NDArray, S: NDArray) -> tuple[NDArray, NDArray]:

@@ -59,6 +59,53 @@ HINF_RTOL = 1e-6
 DENSE_GRID_FACTOR = 8
 
 
+#: levels (x gamma) tried, in order, by the every-load proof of a rate-bounded artifact; the first proven is
+#: ``certificate.level`` (the BRL's level enters only the w and z blocks, so a higher one helps little)
+INTERVAL_LEVELS = (1.0, 1.01, 1.02, 1.05, 1.1)
+
+
+def _interval_certificate(art: ControllerArtifact, gp1, W: NDArray, V: NDArray, w0: float, ys: float,
+                          ctrl: PiecewiseAffine, X_cl: NDArray, P1: NDArray, gamma: float, rate: float) -> dict:
+    """The rate-bounded BRL for every load of the range (``synthesis.lpv.certificate``): the closed loops
+    at the artifact's knots (the controller as the runtime evaluates it: affine between them), P(lam) =
+    X_cl + lam P1, in coordinates where P(1/2) = I. The first of :data:`INTERVAL_LEVELS` proven on every
+    segment is the level; ``every_load`` false when none is, or the loop is not affine between knots."""
+    from synthesis.lpv.certificate import METHOD, affinity_error, interval_margin, positive_definite
+
+    F0, F1 = art.F_x_min, art.F_x_max
+    w, U = np.linalg.eigh(X_cl + 0.5 * P1)
+    if w.min() <= 0:
+        return {"every_load": False, "method": METHOD, "level": math.nan,
+                "interval_error": "the recorded X_cl(1/2) is not positive definite"}
+    T = U / np.sqrt(w)
+    Ti = np.linalg.inv(T)
+
+    def loop_at(lam: float):
+        F = F0 + lam * (F1 - F0)
+        A, B, C, D = closed_loop(gp1.at(F).scaled(w0, ys).projected(W, V), *_scaled_controller(ctrl.at(F), w0, ys))
+        return Ti @ A @ T, Ti @ B, C @ T, D
+
+    knots = (np.asarray(ctrl.knots, dtype=float) - F0) / (F1 - F0)
+    affine = affinity_error(loop_at, knots)
+    out: dict[str, Any] = {"method": METHOD, "interval_segments": len(knots) - 1, "affinity_error": affine}
+    if not affine < 1e-9:
+        return {**out, "every_load": False, "level": math.nan,
+                "interval_error": f"the closed loop is not affine between knots (deviation {affine:.2g})"}
+    loops = [loop_at(float(k)) for k in knots]
+    P = [T.T @ (X_cl + float(k) * P1) @ T for k in knots]
+    pd = positive_definite(P)
+    for f in INTERVAL_LEVELS:
+        margins = interval_margin(knots, loops, (rate, -rate), P, f * gamma)
+        s = int(np.argmin([m for m, _ in margins]))
+        if pd and margins[s][0] > 0:
+            break
+    proven = bool(pd and margins[s][0] > 0)
+    return {**out, "every_load": proven, "level": f * gamma if proven else math.nan,
+            "interval_min_margin": float(margins[s][0]),
+            "interval_worst_load_N": float(F0 + margins[s][1] * (F1 - F0)),
+            "interval_level_tried": f * gamma}
+
+
 def split_channels(art: ControllerArtifact) -> list[PiecewiseAffine] | None:
     """Per-channel continuous controllers if the 2x2 controller is block diagonal (y states first), else None.
 
@@ -455,6 +502,9 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
                 k = int(np.argmax(res_dense))
                 cert.update(dense_grid_points=len(dense), dense_grid_residual=float(res_dense[k]),
                             dense_grid_worst_load_N=float(art.F_x_min + dense[k] * (art.F_x_max - art.F_x_min)))
+                # every load: the recorded X_cl(lam), affine, and the controller as the runtime evaluates it
+                # (affine between the artifact's knots), proven on every segment (synthesis.lpv.certificate)
+                cert.update(_interval_certificate(art, gp1, W, V, w0, ys, ctrl_c, X_cl, P1, art.gamma, rate))
                 centre = X_cl + 0.5 * P1  # X_cl(1/2): the fresh LMI runs where it is I
                 fresh = functools.partial(brl_rate_certificate, grid=lams, gamma=g_cert, rate=rate)
             else:
@@ -478,6 +528,12 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
                 cert.update(analysis_lmi_status=status, analysis_lmi_residual=res, analysis_lmi_certified=ok,
                             analysis_lmi_solver=name)
             certified = bool(res_rec < 0 or ok)
+            if not rate_bounded:
+                # one P, closed loop affine in F_x over the whole range (one segment): the BRL is affine in
+                # F_x, so its two vertices prove it for every load (the paper's argument, eq. 51)
+                cert.update(every_load=bool(certified),
+                            method="one P, closed loop affine in F_x: the BRL at the two vertices (convexity)",
+                            level=g_cert if certified else math.nan)
         cert["model"] = (f"design model: {W.shape[0]} of {W.shape[1]} states "
                          f"({'one channel' if one else 'both channels, 2x2'})")
     else:
@@ -491,8 +547,13 @@ def verify_artifact(art: ControllerArtifact, design: DesignParams, *, n_loads: i
     out["seconds"] = time.perf_counter() - t_all
     # NaN (a coupled 2x2 controller, not checked) compares False: not certified
     out["discrete_certified"] = bool(out["max_frozen_hinf_discrete"] <= art.gamma * (1 + DISCRETE_HINF_RTOL))
+    cert.setdefault("every_load", False)
+    cert.setdefault("method", "none")
+    cert.setdefault("level", math.nan)
+    # a certificate on the grid alone does not pass: the controller runs between the grid loads too
     out["passed"] = bool(out["max_frozen_hinf"] <= art.gamma * (1 + 1e-3) and out["stable_continuous"]
-                         and out["stable_discrete"] and out["discrete_certified"] and out["certified"])
+                         and out["stable_discrete"] and out["discrete_certified"] and out["certified"]
+                         and cert["every_load"] and cert["level"] <= INTERVAL_LEVELS[-1] * art.gamma)
     say("verification done", 1.0)
     return out
 

@@ -420,10 +420,14 @@ def test_shipped_default_artifact_records_the_default_synthesis():
     shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
     assert shipped.meta["synthesis"]["options"]["load_rate_N_per_s"] == DEFAULT_LOAD_RATE_N_PER_S == \
         SynthesisOptions().load_rate_N_per_s
-    # the synthesis grid, and the knots the export added where the anti-windup needed them
+    # the synthesis grid among the knots, and the knots the refinement added where the proof for every load
+    # needed them (synthesis.lpv.certificate.refine_knots): the recorded grid is the knots'
     grid = np.linspace(shipped.F_x_min, shipped.F_x_max, SynthesisOptions().rate_grid)
-    assert shipped.meta["design_model"]["grid"] == pytest.approx(np.linspace(0.0, 1.0, SynthesisOptions().rate_grid))
-    assert all(np.min(np.abs(shipped.knots - F)) < 1e-9 for F in grid) and shipped.n_segments >= len(grid) - 1
+    lams = np.asarray(shipped.meta["design_model"]["grid"])
+    assert shipped.knots == pytest.approx(shipped.F_x_min + lams * (shipped.F_x_max - shipped.F_x_min))
+    assert all(np.min(np.abs(shipped.knots - F)) < 1e-9 for F in grid) and shipped.n_segments > len(grid) - 1
+    proof = shipped.meta["design_model"]["interval_proof"]
+    assert proof["proven"] and proof["knots"] == shipped.n_segments + 1 <= SynthesisOptions().max_knots
     assert shipped.meta["weights"]["I_fc_hz"] == WeightParams().I_fc_hz > 0  # the integrator
     assert shipped.meta["params"]["design_model_fit"] == 1 == ModelParams().design_model_fit
 

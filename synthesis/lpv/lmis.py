@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cvxpy as cp
 import numpy as np
@@ -373,6 +373,9 @@ class GridController:
     statuses: tuple
     seconds: float
     P_cl: tuple = field(default=(), repr=False)  # closed-loop Lyapunov matrix at each grid point
+    # the controller of the reconstruction formula at any parameter value, where the route has one
+    # (the beam's bounded-rate reconstruction: normalised load in [0, 1]); None otherwise
+    at: Callable | None = field(default=None, repr=False, compare=False)
 
     @property
     def rate_dependent(self) -> bool:

@@ -32,9 +32,18 @@ class LPVNormResult:
     max_frozen_hinf: float  # largest frozen-rho H-inf norm on the grid (NaN when not computed)
     quadratic: bool
     seconds: dict = field(default_factory=dict)
+    n_points: int = 0  # grid points the analysis holds at
+
+    @property
+    def certificate(self) -> dict:
+        """What is certified: the grid points only. A gridded plant is known at its grid points; between
+        them nothing is assumed of it, so no statement for every rho (``every_load`` false)."""
+        return {"every_load": False, "method": "grid points (the plant is known there only)",
+                "level": self.gamma if self.certified else float("nan"), "points": self.n_points}
 
     def summary(self) -> dict:
         return {"gamma": self.gamma, "status": self.status, "certified": self.certified, "residual": self.residual,
+                "certificate": self.certificate,
                 "max_frozen_hinf": self.max_frozen_hinf, "quadratic": self.quadratic,
                 "seconds": self.seconds.get("total"), "seconds_by_stage": dict(self.seconds)}
 
@@ -87,7 +96,8 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     seconds["frozen"] = time.perf_counter() - t0
     if not np.isfinite(mf):
         seconds["total"] = time.perf_counter() - t_all
-        return LPVNormResult(float("nan"), "unstable frozen closed loop", False, float("nan"), mf, bP.constant, seconds)
+        return LPVNormResult(float("nan"), "unstable frozen closed loop", False, float("nan"), mf, bP.constant, seconds,
+                             plant.n_points)
     choice = SolverChoice(solver, eps, retry_robust=True)
     t0 = time.perf_counter()
     # balanced state coordinates (the bound is coordinate free): unbalanced, a quadratic Wu et al. loop that its
@@ -95,10 +105,14 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     d = diagonal_scaling([lp for per in loops for lp in per])
     loops = [[(A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D) for A, B, C, D in per] for per in loops]
     first = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
+    if first.infeasible:  # the level was a variable: no level works, no bisection
+        seconds["lmi"] = time.perf_counter() - t0
+        seconds["total"] = time.perf_counter() - t_all
+        return LPVNormResult(float("nan"), "infeasible", False, float("nan"), mf, bP.constant, seconds, plant.n_points)
     if first.certified and first.status == "optimal":  # a converged minimum, certified: no bisection
         seconds["lmi"] = time.perf_counter() - t0
         seconds["total"] = time.perf_counter() - t_all
-        return LPVNormResult(first.gamma, first.status, True, first.residual, mf, bP.constant, seconds)
+        return LPVNormResult(first.gamma, first.status, True, first.residual, mf, bP.constant, seconds, plant.n_points)
     # the minimising solve ends inaccurate above the optimum (2.76 against 2.51 certified by a fixed level,
     # measured): bisect fixed levels between the largest frozen norm and it (or a level found by doubling)
     tried = []
@@ -114,4 +128,5 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
         sol = tried[-1]  # not certified: reported as such
     seconds["lmi"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_all
-    return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds)
+    return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds,
+                         plant.n_points)

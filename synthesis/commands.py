@@ -316,12 +316,6 @@ def _print_verify_table(r: dict) -> None:
     Console().print(t)
 
 
-def _progress_printer(enabled: bool):
-    if not enabled:
-        return None
-    return lambda msg, frac: print(f"[{100 * frac:3.0f} %] {msg}", file=sys.stderr, flush=True)
-
-
 def _add_lpvsyn(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("lpvsyn", help="rate-bounded (or quadratic) LPV H-inf synthesis of a gridded plant file",
                        description="Synthesise an LPV controller for a gridded plant (.npz, docs/lpv.md): "
@@ -341,25 +335,34 @@ def _add_lpvsyn(sub: argparse._SubParsersAction) -> None:
                    help="dense: the package's own interior-point method (default); clarabel, scs: through cvxpy")
     p.add_argument("--out", metavar="K.npz", help="write the controller file (docs/lpv.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object (gamma, status, seconds, n_states, ...)")
+    _add_cost_arguments(p)
     p.set_defaults(func=_cmd_lpvsyn)
 
 
 def _cmd_lpvsyn(args: argparse.Namespace) -> int:
     from synthesis.gainsched import SynthesisError
     from synthesis.lpv import LPVError, lpvsyn
+    from synthesis.lpv.cost import TimeLimitReached, synthesis_size, time_limit
     from synthesis.lpv.files import load_plant, save_controller
     from synthesis.lpv.syn import DEFAULT_BACKOFF
 
     if args.backoff is not None and not (math.isfinite(args.backoff) and args.backoff >= 1.0):
         raise _cli_error(f"--backoff: expected a number >= 1, got {args.backoff}")
+    max_bytes, seconds = _cost_limits(args)
     try:
         plant = load_plant(args.plant)
+        size = synthesis_size(plant, quadratic=args.quadratic, constant_R=args.constant_R).check(max_bytes)
     except LPVError as exc:
         raise _cli_error(str(exc)) from None
     kw = {} if args.backoff is None else {"backoff": args.backoff, "backoff_retry": ()}
+    prog, update = _progress()
     try:
-        res = lpvsyn(plant, quadratic=args.quadratic, constant_R=args.constant_R, solver=args.solver,
-                     confirm_minimum=args.confirm_min, progress=_progress_printer(not args.json), **kw)
+        with prog, time_limit(seconds):
+            update(f"lpvsyn: {size.variables} variables, {size.blocks} LMI blocks", 0.0)
+            res = lpvsyn(plant, quadratic=args.quadratic, constant_R=args.constant_R, solver=args.solver,
+                         confirm_minimum=args.confirm_min, progress=update, **kw)
+    except TimeLimitReached as exc:
+        return _time_limit_reached("lpvsyn", exc, size, args.json, plant=args.plant, gamma=None)
     except (SynthesisError, LPVError) as exc:
         # "infeasible": the solver proved that no controller meets the LMIs (LPVInfeasible); "failed": none was found
         status = getattr(exc, "status", "failed")
@@ -375,7 +378,7 @@ def _cmd_lpvsyn(args: argparse.Namespace) -> int:
         else:
             print(f"lpvsyn: {exc}", file=sys.stderr)
         return 1
-    out = {"plant": args.plant, **res.summary(), "plant_summary": plant.summary()}
+    out = {"plant": args.plant, **res.summary(), "plant_summary": plant.summary(), "problem_size": size.summary()}
     if args.out:
         out["controller_file"] = str(save_controller(res, args.out, {"plant_file": str(args.plant)}))
     out.setdefault("default_backoff", DEFAULT_BACKOFF)
@@ -398,21 +401,64 @@ def _add_lpvnorm(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--solver", choices=["dense", "clarabel", "scs"], default="dense",
                    help="dense: the package's own interior-point method (default); clarabel, scs: through cvxpy")
     p.add_argument("--json", action="store_true")
+    _add_cost_arguments(p)
     p.set_defaults(func=_cmd_lpvnorm)
+
+
+def _add_cost_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-memory-gib", type=float, default=None, metavar="GIB",
+                   help="refuse (exit 2) a problem whose estimated size on the dense solver exceeds GIB "
+                        "(default 4; the estimate is printed with --json as 'problem_size')")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="stop after S seconds of wall time (exit 3, status 'time_limit'); default: none")
+
+
+def _cost_limits(args: argparse.Namespace) -> tuple[float, float | None]:
+    """(memory budget in bytes, time limit in s) from the command line, checked."""
+    from synthesis.lpv.cost import DEFAULT_MAX_BYTES
+
+    gib = args.max_memory_gib
+    if gib is not None and not (math.isfinite(gib) and gib > 0):
+        raise _cli_error(f"--max-memory-gib: expected a number of GiB > 0, got {gib}")
+    t = args.time_limit
+    if t is not None and not (math.isfinite(t) and t > 0):
+        raise _cli_error(f"--time-limit: expected a number of seconds > 0, got {t}")
+    return (DEFAULT_MAX_BYTES if gib is None else gib * 2 ** 30), t
+
+
+def _time_limit_reached(cmd: str, exc: Exception, size, as_json: bool, **extra) -> int:
+    if as_json:
+        print_json({**extra, "status": "time_limit", "error": str(exc), "problem_size": size.summary()})
+    else:
+        print(f"{cmd}: {exc} (estimated ~{size.seconds_estimate:.0f} s on one core for this size; "
+              f"raise --time-limit or reduce the problem)", file=sys.stderr)
+    return 3
 
 
 def _cmd_lpvnorm(args: argparse.Namespace) -> int:
     from synthesis.lpv import LPVError, lpvnorm
+    from synthesis.lpv.cost import TimeLimitReached, analysis_size, time_limit
     from synthesis.lpv.files import load_controller, load_plant
 
+    max_bytes, seconds = _cost_limits(args)
     try:
         plant = load_plant(args.plant)
         K, gamma_design, _ = load_controller(args.controller)
-        res = lpvnorm(plant, K, quadratic=args.quadratic, solver=args.solver)
+        size = analysis_size(plant, K.n_states, quadratic=args.quadratic).check(max_bytes)
+    except LPVError as exc:
+        raise _cli_error(str(exc)) from None
+    prog, update = _progress()
+    try:
+        with prog, time_limit(seconds):
+            update(f"lpvnorm: {size.variables} variables, {size.blocks} LMI blocks", 0.0)
+            res = lpvnorm(plant, K, quadratic=args.quadratic, solver=args.solver, progress=update)
+    except TimeLimitReached as exc:
+        return _time_limit_reached("lpvnorm", exc, size, args.json, plant=args.plant, controller=args.controller,
+                                   gamma=None)
     except LPVError as exc:
         raise _cli_error(str(exc)) from None
     out = {"plant": args.plant, "controller": args.controller, **res.summary(), "gamma_design": gamma_design,
-           "n_states_controller": K.n_states}
+           "n_states_controller": K.n_states, "problem_size": size.summary()}
     if args.json:
         print_json(out)
     elif res.status == "infeasible":

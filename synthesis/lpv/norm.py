@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -76,13 +77,14 @@ def frozen_hinf(loops: list[list[tuple]]) -> float:
 
 def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, basis: Basis | None = None,
             solver: str = "dense", eps: float = 1e-7, x_min: float = 1e-6,
-            gamma_rtol: float = 0.01) -> LPVNormResult:
+            gamma_rtol: float = 0.01, progress: Callable[[str, float], None] | None = None) -> LPVNormResult:
     """Induced L2 gain bound of lft(plant, K) on the plant's grid and rate bounds.
 
     ``quadratic``: one P for all rho (arbitrary rate). ``basis``: P's basis (default the plant's).
     The level is minimised in one solve; when that solve is not accepted, fixed levels are bisected
     from the largest frozen norm up, to ``gamma_rtol``.
     """
+    say = progress or (lambda msg, frac: None)
     t_all = time.perf_counter()
     bP = basis or (Basis.constant_on(plant.n_points) if quadratic or plant.quadratic
                    else Basis(plant.basis, plant.basis_deriv))
@@ -92,6 +94,7 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     t0 = time.perf_counter()
     # frozen norms at rate 0 only: a frozen loop at a non-zero rate need not even be stable (its BRL has
     # the dP/dt term; measured on the Wu et al. example: one at rho_dot = +5 has a pole at +0.13)
+    say(f"frozen H-inf norms at {plant.n_points} grid points", 0.05)
     mf = frozen_hinf(closed_loops(plant, K, (0.0,)))
     seconds["frozen"] = time.perf_counter() - t0
     if not np.isfinite(mf):
@@ -104,6 +107,7 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     # design certifies at 2.50 came out at 3.43
     d = diagonal_scaling([lp for per in loops for lp in per])
     loops = [[(A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D) for A, B, C, D in per] for per in loops]
+    say(f"analysis LMI, level minimised (largest frozen norm {mf:.4g})", 0.2)
     first = analysis_lmi(loops, bP, rates, None, x_min=x_min, solver=choice)
     if first.infeasible:  # the level was a variable: no level works, no bisection
         seconds["lmi"] = time.perf_counter() - t0
@@ -118,6 +122,7 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     tried = []
 
     def check(g: float):
+        say(f"analysis LMI at level {g:.5g} (solve {len(tried) + 2})", min(0.95, 0.4 + 0.05 * len(tried)))
         tried.append(analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice))
         return tried[-1]
 

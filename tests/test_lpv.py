@@ -280,3 +280,211 @@ def test_wu_lpvnorm_on_a_4x_denser_grid(wu_result):
           f"{fine.seconds['total']:.0f} s); the design's 7 knots {own.gamma:.4f} (frozen {own.max_frozen_hinf:.4f})")
     assert fine.certified and fine.max_frozen_hinf <= fine.gamma <= DENSE_LEVEL_FACTOR * r.gamma
     assert own.certified
+
+
+# --- several parameters -----------------------------------------------------------------------------------------
+
+#: the two-parameter problems below must give the one-parameter gamma_min to this (relative; the task's tolerance)
+TWO_PARAMETER_RTOL = 1e-4
+
+
+def _wu_with_a_dummy_parameter():
+    """The Wu plant on a 7 x 2 tensor grid of (rho, dummy): the plant and the basis do not depend on the dummy,
+    whose rate is bounded too (|d dummy/dt| <= 2)."""
+    from synthesis.lpv.system import additive_basis, tensor_grid, trig_basis
+
+    return GriddedLPV.from_function(lambda r: wu1996.plant_matrices(r[0]), tensor_grid(wu1996.GRID, (0.0, 1.0)),
+                                    n_u=2, n_y=2, rate_bounds=[(-5, 5), (-2, 2)],
+                                    basis=additive_basis(trig_basis, None), name=("rho", "dummy"))
+
+
+def test_a_dummy_second_parameter_gives_the_one_parameter_gamma(wu_result):
+    plant = _wu_with_a_dummy_parameter()
+    assert plant.n_params == 2 and plant.basis_deriv.shape == (14, 3, 2) and len(plant.rates) == 4
+    r = lpvsyn(plant)
+    print(f"7 x 2 grid: gamma_min {r.gamma_min:.7f} (one parameter {wu_result.gamma_min:.7f}), gamma {r.gamma:.5f}, "
+          f"{r.seconds['total']:.1f} s")
+    assert r.gamma_min == pytest.approx(wu_result.gamma_min, rel=TWO_PARAMETER_RTOL)
+    K = r.controller
+    assert K.A_rate.shape == (14, 8, 8, 2) and not np.any(K.A_rate[..., 1])  # no rate term from the dummy
+    # between the grid points (multilinear): the frozen loop is the one-parameter controller's at the same rho
+    for point in ((0.3, 0.5), (-2.0, 0.9)):
+        cl2 = closed_loop(wu1996.plant(np.array([point[0]])).partition(0), *K.at(point))
+        cl1 = closed_loop(wu1996.plant(np.array([point[0]])).partition(0), *wu_result.controller.at(point[0]))
+        n2 = float(control.norm(control.ss(*cl2), p="inf", tol=1e-8))
+        n1 = float(control.norm(control.ss(*cl1), p="inf", tol=1e-8))
+        assert n2 == pytest.approx(n1, rel=1e-6)
+
+
+def test_two_parameters_entering_as_their_sum_give_the_one_parameter_gamma(wu_result):
+    """The Wu plant at rho = a + b on 7 scattered points (a = b = rho / 2), |da/dt|, |db/dt| <= 2.5 and the basis in
+    a + b: every rate term is (da/dt + db/dt) dX/ds, over the 4 vertices {-5, 0, 0, 5}, so the LMIs are the one-
+    parameter ones plus a redundant rate 0. Both partial derivatives are non-zero: the vertex sums are exercised."""
+    from synthesis.lpv.system import trig_basis
+
+    def basis(points):
+        v, d = trig_basis(points.sum(axis=1))
+        return v, np.stack([d, d], axis=2)
+
+    plant = GriddedLPV.from_function(lambda r: wu1996.plant_matrices(r[0] + r[1]),
+                                     np.column_stack([wu1996.GRID / 2, wu1996.GRID / 2]), n_u=2, n_y=2,
+                                     rate_bounds=[(-2.5, 2.5), (-2.5, 2.5)], basis=basis, name=("a", "b"))
+    r = lpvsyn(plant)
+    print(f"a + b: gamma_min {r.gamma_min:.9f} (one parameter {wu_result.gamma_min:.9f})")
+    assert r.gamma_min == pytest.approx(wu_result.gamma_min, rel=TWO_PARAMETER_RTOL)
+    assert max(r.residuals) < 0
+    with pytest.raises(LPVError, match="not one of the 7 grid points.*tensor grid"):
+        r.controller.at((0.1, 0.2))
+
+
+def test_several_parameters_shapes_and_refusals(tmp_path):
+    from synthesis.lpv.system import tensor_grid
+
+    plant = _wu_with_a_dummy_parameter()
+    lo_eq = plant.with_rate_bounds([-5, 0], [5, 0])  # a parameter with lower == upper contributes one value
+    assert [nu.tolist() for nu in lo_eq.rates] == [[-5, 0], [5, 0]]
+    assert plant.quadratic_variant().rates == (0.0,)
+    A, B, C, D = (getattr(plant, k) for k in "ABCD")
+    pts = plant.rho
+    with pytest.raises(LPVError, match=r"rate_bounds: expected shape \(p, 2\) = \(2, 2\)"):
+        GriddedLPV.from_arrays(pts, A, B, C, D, n_u=2, n_y=2, rate_bounds=(-5, 5), basis=(plant.basis,
+                                                                                          plant.basis_deriv))
+    with pytest.raises(LPVError, match=r"basis_deriv: expected shape \(N, k, p\) = \(14, 3, 2\)"):
+        GriddedLPV.from_arrays(pts, A, B, C, D, n_u=2, n_y=2, rate_bounds=plant.rate_bounds,
+                               basis=(plant.basis, plant.basis_deriv[:, :, 0]))
+    dup = np.array(pts)
+    dup[1] = dup[0]
+    with pytest.raises(LPVError, match="distinct grid points"):
+        GriddedLPV.from_arrays(dup, A, B, C, D, n_u=2, n_y=2, rate_bounds=plant.rate_bounds,
+                               basis=(plant.basis, plant.basis_deriv))
+    # multilinear between the points of a tensor grid: exact for a plant bilinear in the parameters
+    bil = GriddedLPV.from_function(lambda r: (np.array([[-1 - r[0] * r[1]]]), np.ones((1, 2)), np.ones((2, 1)),
+                                              np.array([[0.0, 1.0], [1.0, 0.0]])), tensor_grid((0, 1, 3), (-1, 2)),
+                                   n_u=1, n_y=1)
+    assert bil.at((2.0, 0.5))[0][0, 0] == pytest.approx(-2.0)
+    # files: (N, p) arrays written and read back
+    back = load_plant(save_plant(plant, tmp_path / "two.npz"))
+    for k in ("rho", "rate_bounds", "basis", "basis_deriv", "A"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(plant, k))
+    assert back.names == ("rho", "dummy")
+    arrays = dict(np.load(tmp_path / "two.npz"))
+    np.savez(tmp_path / "bad.npz", **{**arrays, "basis_deriv": arrays["basis_deriv"][:, :, :1]})
+    with pytest.raises(LPVError, match=r"basis_deriv: expected shape \(N, k, p\)"):
+        load_plant(tmp_path / "bad.npz")
+
+
+def test_two_parameter_controller_file_round_trip(tmp_path):
+    r = lpvsyn(_wu_with_a_dummy_parameter())
+    K, gamma, meta = load_controller(save_controller(r, tmp_path / "K2.npz"))
+    assert gamma == r.gamma and K.A_rate.shape == (14, 8, 8, 2) and meta["parameter"] == ["rho", "dummy"]
+    np.testing.assert_allclose(K.at((0.3, 0.5), (1.0, 1.0))[0], r.controller.at((0.3, 0.5), (1.0, 1.0))[0])
+
+
+# --- python-control and simulation ------------------------------------------------------------------------------
+
+def _example():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "lpv" / "wu1996_from_control.py"
+    spec = importlib.util.spec_from_file_location("wu1996_from_control", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+#: frozen transfer functions of the python-control build against wu1996.plant(): round-off (measured 1.8e-15)
+RESPONSE_RTOL = 1e-9
+
+
+def test_wu_plant_from_python_control_pieces():
+    ex = _example()
+    built, ref = ex.plant(), wu1996.plant()
+    assert built.n_states == ref.n_states and (built.n_u, built.n_y) == (2, 2)
+    diff = ex.largest_response_difference(built, ref)
+    print(f"python-control build: largest relative H(jw) difference {diff:.2e}")
+    assert diff < RESPONSE_RTOL
+    # a nested list on a tensor grid and a dict keyed by grid point give the same plant as the flat list
+    blocks = ex.weights()
+    systems = {(float(a), float(b)): ex.interconnection(float(a), blocks) for a in wu1996.GRID[:3] for b in (0.0, 1.0)}
+    nested = [[systems[(float(a), b)] for b in (0.0, 1.0)] for a in wu1996.GRID[:3]]
+    kw = dict(n_u=2, n_y=2, rate_bounds=[(-5, 5), (-1, 1)])
+    by_dict = GriddedLPV.from_statespace(systems, **kw)
+    by_nested = GriddedLPV.from_statespace(nested, (wu1996.GRID[:3], (0.0, 1.0)), **kw)
+    np.testing.assert_array_equal(by_dict.rho, by_nested.rho)
+    np.testing.assert_array_equal(by_dict.A, by_nested.A)
+    renamed = list(systems.values())
+    renamed[1] = control.ss(renamed[1].A, renamed[1].B, renamed[1].C, renamed[1].D)  # default signal names
+    with pytest.raises(LPVError, match=r"systems\[1\]: inputs .* expected the names of the first"):
+        GriddedLPV.from_statespace(renamed, by_dict.rho, **kw)
+    with pytest.raises(LPVError, match="TransferFunction"):
+        GriddedLPV.from_statespace([control.tf([1], [1, 1])] * 2, [0.0, 1.0], n_u=1, n_y=1)
+    with pytest.raises(LPVError, match=r"expected a list of 2 \(axis 1 of rho\)"):
+        GriddedLPV.from_statespace([row[:1] for row in nested], (wu1996.GRID[:3], (0.0, 1.0)), **kw)
+
+
+#: lpvlsim against python-control's forced_response of the frozen closed loop (the task's tolerance; measured 1.3e-8
+#: with solve_ivp's rtol 1e-9, atol 1e-12)
+FROZEN_SIM_ATOL = 1e-6
+
+
+def test_lpvlsim_frozen_matches_forced_response(wu_result):
+    from synthesis.lpv.sim import lpvlsim
+
+    plant, K = wu1996.plant(), wu_result.controller
+    t = np.linspace(0.0, 10.0, 401)
+    W = np.column_stack([np.sin((j + 1) * t) * np.exp(-0.2 * t) for j in range(plant.n_w)])
+    rho0 = float(plant.rho[2])
+    sim = lpvlsim(plant, K, lambda s: rho0, t, W, x0=np.full(plant.n_states, 0.1))
+    A, B, C, D = closed_loop(plant.partition(2), *K.at(rho0))
+    ref = control.forced_response(control.ss(A, B, C, D), T=t, U=W.T,
+                                  X0=np.concatenate([np.full(plant.n_states, 0.1), np.zeros(K.n_states)]))
+    err = float(np.abs(ref.outputs.T - sim.z).max())
+    print(f"frozen lpvlsim against forced_response: largest |dz| {err:.2e} (|z| up to {np.abs(sim.z).max():.3f})")
+    assert err < FROZEN_SIM_ATOL
+    np.testing.assert_allclose(sim.x, ref.states.T[:, :plant.n_states], atol=FROZEN_SIM_ATOL)
+
+
+def test_lpvlsim_slow_trajectory_within_the_certified_gamma(wu_result):
+    """rho(t) = 0.4 sin(0.5 t) (|rho_dot| <= 0.2 against the bound 5), the disturbance a unit-energy burst at the peak
+    frequency of the frozen loop at rho = 0 in its worst input direction (so the ratio comes near the frozen norm,
+    0.9148, and could exceed gamma). The design's controller with knots on the 25-point grid (controller_on: the
+    same R, S, no solve). Measured: 0.9215 against gamma 0.9234; with the 7 design knots the same run gives 1.0698
+    (the interpolated controller between knots is not certified; docs/lpv.md)."""
+    from synthesis.lpv.sim import lpvlsim
+
+    r = wu_result
+    dense = wu1996.plant(DENSE_GRID)
+    K, _ = controller_on(r, dense)
+    A, B, C, D = closed_loop(dense.partition(12), *K.at(0.0))
+    om = np.logspace(-2, 3, 1500)
+    H = control.ss(A, B, C, D)(1j * om)
+    k = int(np.argmax([np.linalg.svd(H[:, :, i], compute_uv=False)[0] for i in range(len(om))]))
+    v = np.linalg.svd(H[:, :, k])[2][0].conj()
+    T = 60.0
+    t = np.linspace(0.0, T, 6001)
+
+    def burst(s):
+        return np.sin(np.pi * s / T) ** 2 * np.real(v * np.exp(1j * om[k] * s))
+
+    scale = 1 / np.sqrt(np.trapezoid([burst(s) @ burst(s) for s in t], t))
+    sim = lpvlsim(dense, K, lambda s: 0.4 * np.sin(0.5 * s), t, lambda s: scale * burst(s))
+    gain = sim.l2_gain()
+    seven = lpvlsim(wu1996.plant(), r.controller, lambda s: 0.4 * np.sin(0.5 * s), t, lambda s: scale * burst(s))
+    print(f"slow rho(t): ||z|| / ||w|| = {gain:.4f} (gamma {r.gamma:.4f}, frozen peak at {om[k]:.3f} rad/s; "
+          f"{sim.seconds:.1f} s); with the 7 design knots {seven.l2_gain():.4f} (not asserted: not certified)")
+    assert np.trapezoid((sim.w ** 2).sum(axis=1), t) == pytest.approx(1.0, rel=1e-9)
+    assert sim.max_rate_excess == 0.0 and np.abs(sim.rho_dot).max() <= 0.2 + 1e-6
+    assert gain <= r.gamma
+
+
+def test_lpvlsim_refuses_a_trajectory_outside_the_grid_and_warns_on_the_rate(wu_result):
+    from synthesis.lpv.sim import RateBoundWarning, lpvlsim
+
+    plant, K = wu1996.plant(SMALL_GRID), wu_result.controller
+    t = np.linspace(0.0, 1.0, 11)
+    with pytest.raises(LPVError, match=r"outside the grid's range \[-0.5, 0.5\]"):
+        lpvlsim(plant, None, lambda s: s, t, np.zeros((11, plant.n_w)))
+    with pytest.warns(RateBoundWarning, match="rate bounds by up to 1"):
+        out = lpvlsim(plant, None, lambda s: 0.1 * np.sin(60 * s), t, np.zeros((11, plant.n_w)))  # rate 6 at t = 0
+    assert out.max_rate_excess == pytest.approx(1.0, abs=1e-3)

@@ -10,7 +10,8 @@ grid point rho_i and every extreme rate nu of d rho/dt:
 
 (N_R, N_S: bases of the null spaces of [B2', D12'] and [C2, D21], ``synthesis.lmi``). The LMIs
 are affine in nu, so the two rate bounds cover every rate in between; they are imposed on the
-grid only (a gridded condition, as in LPVTools). A basis with zero derivatives makes a matrix
+grid only (a gridded condition, as in LPVTools). For p parameters nu dR/drho is sum_j nu_j dR/drho_j,
+imposed at the vertices nu of the rate box (:class:`Basis`). A basis with zero derivatives makes a matrix
 constant; both constant is the quadratic (arbitrary-rate) problem. The LMIs are linear in g too,
 so g is either minimised (one solve) or fixed (feasibility, for bisection and back-off).
 
@@ -53,7 +54,13 @@ __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residua
 
 @dataclass(frozen=True)
 class Basis:
-    """Basis functions of one Lyapunov matrix on the grid: ``values`` and ``derivs`` (N, k)."""
+    """Basis functions of one Lyapunov matrix on the grid: ``values`` (N, k) and ``derivs`` (N, k) for one
+    parameter, (N, k, p) for p (``derivs[i, k, j]`` = d basis_k / d rho_j at point i).
+
+    Rates: a number for one parameter, a (p,) vertex of the rate box for several; the rate term of X(rho)
+    at point i is :meth:`rate_at` with ``nu``: sum_k (derivs[i, k, :] @ nu) X_k (for one parameter
+    nu sum_k derivs[i, k] X_k, as it always was).
+    """
 
     values: NDArray[np.float64]
     derivs: NDArray[np.float64]
@@ -66,9 +73,13 @@ class Basis:
     def constant(self) -> bool:
         return not np.any(self.derivs)
 
+    @property
+    def n_params(self) -> int:
+        return 1 if self.derivs.ndim == 2 else self.derivs.shape[2]
+
     @classmethod
-    def constant_on(cls, n_points: int) -> "Basis":
-        return cls(np.ones((n_points, 1)), np.zeros((n_points, 1)))
+    def constant_on(cls, n_points: int, n_params: int = 1) -> "Basis":
+        return cls(np.ones((n_points, 1)), np.zeros((n_points, 1) + ((n_params,) if n_params > 1 else ())))
 
     def take(self, points: Sequence[int]) -> "Basis":
         """The basis at the grid points ``points`` only."""
@@ -79,9 +90,32 @@ class Basis:
         """sum_k values[i, k] mats[k] (numpy arrays or cvxpy expressions)."""
         return _combination(mats, self.values[i], skip_zeros=False)
 
-    def rate_at(self, mats: Sequence, i: int):
-        """d/d rho of :meth:`at`: sum_k derivs[i, k] mats[k] (multiply by d rho/dt for the time derivative)."""
-        return _combination(mats, self.derivs[i])
+    def rate_at(self, mats: Sequence, i: int, nu=None):
+        """d/d rho of :meth:`at`: sum_k derivs[i, k] mats[k] (multiply by d rho/dt for the time derivative);
+        for p > 1 parameters the list of the p partial derivatives. With ``nu``, the rate term itself:
+        nu times that (one parameter), sum_k (derivs[i, k, :] @ nu) mats[k] (several)."""
+        if self.derivs.ndim == 2:
+            d = _combination(mats, self.derivs[i])
+            return d if nu is None else nu * d
+        if nu is None:
+            return [_combination(mats, self.derivs[i, :, j]) for j in range(self.derivs.shape[2])]
+        return _combination(mats, self.derivs[i] @ np.asarray(nu, dtype=float))
+
+    def rates_at(self, i: int, rates: Sequence) -> tuple:
+        """The rates of ``rates`` whose rate terms at point i differ: (0.0,) where every derivative is 0;
+        for p > 1 one vertex per distinct derivs[i] @ nu (a parameter the basis does not depend on at
+        point i adds no LMIs)."""
+        if not np.any(self.derivs[i]):
+            return (0.0,)
+        if self.derivs.ndim == 2:
+            return tuple(rates)
+        out, seen = [], set()
+        for nu in rates:
+            key = tuple((self.derivs[i] @ (np.zeros(self.derivs.shape[2]) + np.asarray(nu, dtype=float))).tolist())
+            if key not in seen:
+                seen.add(key)
+                out.append(nu)
+        return tuple(out)
 
 
 def _combination(mats: Sequence, w: NDArray, skip_zeros: bool = True):
@@ -100,7 +134,28 @@ def _combination(mats: Sequence, w: NDArray, skip_zeros: bool = True):
 
 
 def _is_zero(M) -> bool:
+    if isinstance(M, list):  # the partial derivatives of p > 1 parameters
+        return all(_is_zero(m) for m in M)
     return isinstance(M, np.ndarray) and not np.any(M)
+
+
+def _nonzero(nu) -> bool:
+    """A rate (a number, or a (p,) vertex) that is not 0."""
+    return bool(np.any(nu))
+
+
+def _times(nu, d):
+    """The rate term nu d/drho: ``nu * d`` for one parameter, sum_j nu_j d[j] for a list of p partial derivatives."""
+    if isinstance(d, list):
+        return _combination(d, np.zeros(len(d)) + np.asarray(nu, dtype=float))
+    return nu * d
+
+
+def _rate_matrix(f, d, shape) -> NDArray:
+    """f(dX/drho) (one parameter), or f(dX/drho_j) stacked on a last axis (several); 0 where d is 0."""
+    if isinstance(d, list):
+        return np.stack([f(dj) if not _is_zero(dj) else np.zeros(shape) for dj in d], axis=-1)
+    return f(d) if not _is_zero(d) else np.zeros(shape)
 
 
 class _Projected:
@@ -146,19 +201,18 @@ def _synthesis_blocks(proj: Sequence[_Projected], R_k, S_k, bR: Basis, bS: Basis
         R = bR.at(R_k, 0)
         out += [proj[i].r_block(R, np.zeros(R.shape), gamma, lib) for i in r_points]
         for i, pj in enumerate(proj):
-            dS = bS.rate_at(S_k, i)
-            out += [pj.s_block(bS.at(S_k, i), nu * dS if nu else np.zeros(pj.v.A.shape), gamma, lib)
-                    for nu in ((0.0,) if not np.any(bS.derivs[i]) else rates)]
+            out += [pj.s_block(bS.at(S_k, i), bS.rate_at(S_k, i, nu) if _nonzero(nu) else np.zeros(pj.v.A.shape),
+                               gamma, lib) for nu in bS.rates_at(i, rates)]
         return out
     for i, pj in enumerate(proj):
         R, S = bR.at(R_k, i), bS.at(S_k, i)
-        dR, dS = bR.rate_at(R_k, i), bS.rate_at(S_k, i)
         # which rate terms exist follows from the basis, not from the values (the dense solver reads the
-        # blocks off at x = 0, where every value is zero)
-        r_rates = (0.0,) if not np.any(bR.derivs[i]) else rates
-        s_rates = (0.0,) if not np.any(bS.derivs[i]) else rates
-        out += [pj.r_block(R, nu * dR if nu else np.zeros(R.shape), gamma, lib) for nu in r_rates]
-        out += [pj.s_block(S, nu * dS if nu else np.zeros(S.shape), gamma, lib) for nu in s_rates]
+        # blocks off at x = 0, where every value is zero); for p > 1 parameters one per distinct rate term
+        r_rates, s_rates = bR.rates_at(i, rates), bS.rates_at(i, rates)
+        out += [pj.r_block(R, bR.rate_at(R_k, i, nu) if _nonzero(nu) else np.zeros(R.shape), gamma, lib)
+                for nu in r_rates]
+        out += [pj.s_block(S, bS.rate_at(S_k, i, nu) if _nonzero(nu) else np.zeros(S.shape), gamma, lib)
+                for nu in s_rates]
     return out
 
 
@@ -395,13 +449,14 @@ class GridController:
 
 
 def _sgc_with_rates(v: Vertex, X, Y, gamma: float, hats, dX, dY, nu: float, lib):
-    """SGC LMI (``synthesis.lmi._sgc_lmi``) plus nu * [[-dY, 0], [0, dX]] on its Lyapunov blocks."""
+    """SGC LMI (``synthesis.lmi._sgc_lmi``) plus nu * [[-dY, 0], [0, dX]] on its Lyapunov blocks (for p > 1
+    parameters dX, dY are lists of partial derivatives and nu a vertex: sum_j nu_j [[-dY_j, 0], [0, dX_j]])."""
     L = _sgc_lmi(v, X, Y, gamma, *hats, lib)
     size, n = L.shape[0], v.n
-    if nu and not _is_zero(dY):
-        L = L + _embed(-nu * dY, size, 0)
-    if nu and not _is_zero(dX):
-        L = L + _embed(nu * dX, size, n)
+    if _nonzero(nu) and not _is_zero(dY):
+        L = L + _embed(_times(-nu, dY), size, 0)
+    if _nonzero(nu) and not _is_zero(dX):
+        L = L + _embed(_times(nu, dX), size, n)
     return L
 
 
@@ -441,7 +496,7 @@ def reconstruct(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: Sequence[f
         x0 = np.concatenate([h.ravel() for h in hv])
         AK, BK, CK, DK = _controller_from_hats(v, X, Y, M, N, *hv)
         # A^ = A^_var + nu S dR/drho (the -S dR/dt of the Lyapunov term moved into the variable)
-        AK_rate = np.linalg.inv(N) @ (X @ dY) @ MinvT if not _is_zero(dY) else np.zeros((n, n))
+        AK_rate = _rate_matrix(lambda d: np.linalg.inv(N) @ (X @ d) @ MinvT, dY, (n, n))
         A_l.append(AK); B_l.append(BK); C_l.append(CK); D_l.append(DK); A_r.append(AK_rate)
         res_l.append(worst); st_l.append(status)
         P_l.append(_closed_loop_lyapunov(X, Y, M, N))
@@ -556,7 +611,7 @@ def reconstruct_explicit(parts: Sequence[Vertex], bR: Basis, bS: Basis, rates: S
         N = Yi - X
         AK, BK, CK, DK = _controller_from_hats(v, X, Y, Y, N, *hv)
         A_l.append(AK); B_l.append(BK); C_l.append(CK); D_l.append(DK)
-        A_r.append(np.linalg.solve(N, Yi @ dY @ Yi) if not _is_zero(dY) else np.zeros_like(AK))
+        A_r.append(_rate_matrix(lambda d: np.linalg.solve(N, Yi @ d @ Yi), dY, AK.shape))
         res_l.append(worst)
         P_l.append(_closed_loop_lyapunov(X, Y, Y, N))
     return GridController(A=np.stack(A_l), B=np.stack(B_l), C=np.stack(C_l), D=np.stack(D_l), A_rate=np.stack(A_r),
@@ -603,13 +658,13 @@ def _analysis_blocks(loops: Sequence[Sequence[tuple]], bP: Basis, rates, P_k, ga
     """BRL matrices: ``loops[i][j]`` is the closed loop at grid point i and rate ``rates[j]``."""
     out = []
     for i, per_rate in enumerate(loops):
-        P, dP = bP.at(P_k, i), bP.rate_at(P_k, i)
+        P = bP.at(P_k, i)
         moving = bool(np.any(bP.derivs[i]))  # from the basis, not the values (see _synthesis_blocks)
         for j, nu in enumerate(rates if (len(per_rate) > 1 or moving) else (0.0,)):
             A, B, C, D = per_rate[j if len(per_rate) > 1 else 0]
             L = _brl(A, B, C, D, P, gamma, lib)
-            if nu and moving:
-                L = L + _embed(nu * dP, L.shape[0], 0)
+            if _nonzero(nu) and moving:
+                L = L + _embed(bP.rate_at(P_k, i, nu), L.shape[0], 0)
             out.append(L)
     return out
 

@@ -36,7 +36,7 @@ from synthesis.gainsched import SynthesisError, lyapunov_factors
 from synthesis.lmi import SolverChoice, rs_balancing
 from synthesis.lpv.lmis import Basis, GridController, reconstruct, reconstruct_explicit, solve_synthesis_lmi
 from synthesis.genplant import Vertex
-from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
+from synthesis.lpv.system import GridInterpolant, GriddedLPV, LPVError, diagonal_scaling
 from synthesis.small_sdp import one_blas_thread
 
 __all__ = ["lpvsyn", "controller_on", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
@@ -52,6 +52,10 @@ class LPVController:
 
     Between grid points the matrices are interpolated linearly (:meth:`at`); a gridded design is
     certified at the grid points (``lpvnorm`` on a denser grid measures in between).
+
+    Several parameters: ``rho`` (N, p), ``A_rate`` (N, n_K, n_K, p) and ``A_K = A + sum_j rho_dot_j
+    A_rate[..., j]``; between the points of a tensor grid the matrices are interpolated multilinearly
+    (:class:`synthesis.lpv.system.GridInterpolant`); scattered points are evaluated at the points only.
     """
 
     rho: NDArray[np.float64]
@@ -70,13 +74,37 @@ class LPVController:
     def rate_dependent(self) -> bool:
         return bool(np.any(self.A_rate))
 
-    def at(self, rho: float, rate: float = 0.0) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """(A_K, B_K, C_K, D_K) at parameter value ``rho`` (clamped to the grid) and rate ``rate``."""
+    @property
+    def n_params(self) -> int:
+        return 1 if np.ndim(self.rho) == 1 else np.shape(self.rho)[1]
+
+    def at(self, rho, rate=0.0) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(A_K, B_K, C_K, D_K) at parameter value ``rho`` and rate ``rate`` (d rho/dt).
+
+        One parameter: numbers, the knots interpolated piecewise affinely (the runtime's rule, extrapolated
+        with the end segment outside the grid). Several: p values each (a rate of 0 may be given as the
+        number 0), multilinear on a tensor grid; scattered points only at the points themselves
+        (:class:`LPVError` elsewhere, naming what is accepted)."""
+        if self.n_params > 1:
+            nu = np.zeros(self.n_params) + np.asarray(rate, dtype=float)
+            if nu.shape != (self.n_params,):
+                raise LPVError(f"rate: expected {self.n_params} values (d rho_j/dt) or 0, got shape {np.shape(rate)}")
+            A, A_rate, B, C, D = self._grid.at(rho, _NAMES)
+            if A_rate.ndim == 2:  # stored (N, n_K, n_K): a rate-independent controller only
+                if np.any(A_rate):
+                    raise LPVError(f"A_rate: expected shape (N, n_K, n_K, p) for p = {self.n_params} parameters, "
+                                   f"got {np.shape(self.A_rate)}")
+                return A, B, C, D
+            return A + A_rate @ nu, B, C, D
         if len(self.rho) == 1:
             A, A_rate, B, C, D = (getattr(self, k)[0] for k in _NAMES)
         else:
-            A, A_rate, B, C, D = self._schedule.at(float(rho), _NAMES)
-        return A + float(rate) * A_rate, B, C, D
+            A, A_rate, B, C, D = self._schedule.at(float(np.asarray(rho, dtype=float).reshape(())), _NAMES)
+        return A + float(np.asarray(rate, dtype=float).reshape(())) * A_rate, B, C, D
+
+    @functools.cached_property
+    def _grid(self) -> GridInterpolant:
+        return GridInterpolant(self.rho, {k: getattr(self, k) for k in _NAMES})
 
     @functools.cached_property
     def _schedule(self) -> PiecewiseAffine:
@@ -175,7 +203,7 @@ def _distinct_points(plant: GriddedLPV) -> tuple[list[int], list[int]]:
     keep: list[int] = []
     where: list[int] = []
     data = [np.concatenate([plant.A[i].ravel(), plant.B[i].ravel(), plant.C[i].ravel(), plant.D[i].ravel(),
-                            plant.basis[i], plant.basis_deriv[i]]) for i in range(plant.n_points)]
+                            plant.basis[i], plant.basis_deriv[i].ravel()]) for i in range(plant.n_points)]
     for i, d in enumerate(data):
         for j, k in enumerate(keep):
             if np.allclose(d, data[k], rtol=1e-12, atol=1e-14):
@@ -338,8 +366,8 @@ def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[floa
             except RuntimeError:
                 continue
         else:
-            raise SynthesisError(f"controller_on: no controller up to {levels[-1]} x gamma at {plant.name} = "
-                                 f"{plant.rho[i]:g}: the design does not hold there; refine the design grid")
+            raise SynthesisError(f"controller_on: no controller up to {levels[-1]} x gamma at {plant.point_text(i)}: "
+                                 f"the design does not hold there; refine the design grid")
     k = GridController(A=np.concatenate([c.A for c in ks]), B=np.concatenate([c.B for c in ks]),
                        C=np.concatenate([c.C for c in ks]), D=np.concatenate([c.D for c in ks]),
                        A_rate=np.concatenate([c.A_rate for c in ks]), residuals=tuple(r for c in ks for r in c.residuals),
@@ -349,9 +377,9 @@ def controller_on(result: LPVSynResult, plant: GriddedLPV, *, levels: tuple[floa
 
 def bases_of(plant: GriddedLPV, quadratic: bool, constant_R: bool) -> tuple[Basis, Basis]:
     """(basis of R, basis of S) for a synthesis on ``plant``."""
-    N = plant.n_points
-    bS = Basis.constant_on(N) if quadratic or plant.quadratic else Basis(plant.basis, plant.basis_deriv)
-    bR = Basis.constant_on(N) if constant_R or bS.constant else bS
+    N, p = plant.n_points, plant.n_params
+    bS = Basis.constant_on(N, p) if quadratic or plant.quadratic else Basis(plant.basis, plant.basis_deriv)
+    bR = Basis.constant_on(N, p) if constant_R or bS.constant else bS
     return bR, bS
 
 

@@ -176,6 +176,8 @@ def build_artifact(result: SynthesisResult, design: DesignParams, *, f_prewarp_h
                                     rate_scaled=float(result.projection["rate_scaled"]),
                                     load_rate_N_per_s=float(result.options.load_rate_N_per_s),
                                     grid=[float(x) for x in result.projection["grid"]])
+        if result.projection.get("interval_proof") is not None:  # the synthesis' own proof for every load
+            meta["design_model"]["interval_proof"] = dict(result.projection["interval_proof"])
     if extra_meta:
         meta.update(_jsonable(extra_meta))
     json.dumps(meta)  # fail here, not at save time, if something is not JSON

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from synthesis.lmi import closed_loop
-from synthesis.lpv import GriddedLPV, LPVError, lpvsyn, wu1996
+from synthesis.lpv import GriddedLPV, LPVError, lpvnorm, lpvsyn, wu1996
 from synthesis.lpv.files import load_controller, load_plant, save_controller, save_plant
 from synthesis.lpv.syn import controller_on, min_gamma
 
@@ -268,8 +268,6 @@ def test_wu_lpvnorm_on_a_4x_denser_grid(wu_result):
     - the 7-point design's own knots: certified, but the linear interpolation of rho-trigonometric matrices
       between knots 60 degrees apart costs the loop (measured 8.567, frozen norms up to 7.84 at the midpoints),
       so the bound is asserted only to be certified."""
-    from synthesis.lpv import lpvnorm
-
     r = wu_result
     dense = wu1996.plant(DENSE_GRID)
     K, levels = controller_on(r, dense)
@@ -488,3 +486,17 @@ def test_lpvlsim_refuses_a_trajectory_outside_the_grid_and_warns_on_the_rate(wu_
     with pytest.warns(RateBoundWarning, match="rate bounds by up to 1"):
         out = lpvlsim(plant, None, lambda s: 0.1 * np.sin(60 * s), t, np.zeros((11, plant.n_w)))  # rate 6 at t = 0
     assert out.max_rate_excess == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.skipif(os.environ.get("BEAMCTL_FULL_TESTS") != "1",
+                    reason="two lpvnorm runs on the Wu example (~1-2 min); set BEAMCTL_FULL_TESTS=1")
+def test_lpvnorm_with_a_dummy_second_parameter_certifies_the_one_parameter_level(wu_result):
+    """lpvnorm on the 7 x 2 dummy grid, the controller evaluated at each point (a vector of rho), certifies the
+    level it certifies on the one-parameter grid."""
+    plant = _wu_with_a_dummy_parameter()
+    two = lpvnorm(plant, lpvsyn(plant).controller)
+    one = lpvnorm(wu1996.plant(), wu_result.controller)
+    print(f"lpvnorm: 7 x 2 grid {two.gamma:.6g} ({two.seconds['total']:.0f} s), one parameter {one.gamma:.6g}")
+    assert two.certified and one.certified
+    assert two.gamma == pytest.approx(one.gamma, rel=1e-3)
+    assert two.certificate["every_load"] is False and two.certificate["points"] == 14

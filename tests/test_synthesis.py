@@ -539,13 +539,19 @@ def test_cli_synthesize_and_verify_the_shipped_artifacts(tmp_path, capsys, cli_s
     assert rep["conservatism"] >= 1.0          # no scheduled design can beat the LTI bounds
     assert rep["anti_windup_spectral_radius_max"] < 1.0
     assert rep["discrete_certified"] and rep["max_frozen_hinf_discrete"] <= rep["gamma"] * 1.05
-    assert rep["certificate"]["dense_grid_points"] == 49 and math.isfinite(rep["certificate"]["dense_grid_residual"])
+    shipped = ControllerArtifact.load(DEFAULT_ARTIFACT)
+    assert rep["certificate"]["dense_grid_points"] == 8 * shipped.n_segments + 1
+    assert rep["certificate"]["dense_grid_residual"] < 0      # a sample between the knots ...
+    # ... and the proof for every load, for the schedule the runtime evaluates, at gamma itself
+    assert rep["certificate"]["every_load"] and rep["certificate"]["level"] == pytest.approx(rep["gamma"])
+    assert rep["certificate"]["interval_segments"] == shipped.n_segments
     assert len(rep["disk_margins"]) == 50 and 0.0 <= rep["disk_margin_min"] < 2.0
     assert (tmp_path / "fig7_disturbance_response.png").read_bytes()[:4] == b"\x89PNG"
     assert beamctl(["verify", str(QUADRATIC_ARTIFACT), "--params", str(PAPER_QUADRATIC_TOML), "--loads", "20",
                     "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["passed"] and rep["quadratic_certificate"] and rep["certificate"]["analysis_lmi_certified"]
+    assert rep["certificate"]["every_load"] and rep["certificate"]["method"].startswith("one P")
     assert rep["params_differing_from_artifact"] == []
 
 

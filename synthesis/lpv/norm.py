@@ -58,7 +58,7 @@ def closed_loops(plant: GriddedLPV, K: LPVController, rates) -> list[list[tuple]
     for i, r in enumerate(plant.rho):
         v = plant.partition(i)
         per = rates if K.rate_dependent else (0.0,)
-        out.append([closed_loop(v, *K.at(float(r), nu)) for nu in per])
+        out.append([closed_loop(v, *K.at(r if plant.n_params > 1 else float(r), nu)) for nu in per])
     return out
 
 

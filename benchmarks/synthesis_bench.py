@@ -23,7 +23,7 @@ Usage::
     python -m benchmarks.synthesis_bench [--quick] [--json PATH] [--cases 1:clarabel,2:clarabel,1:scs,2:scs]
         [--params FILE.toml] [--load-rate N_PER_S|arbitrary]
 
-``--dense-backends``: the package's dense interior-point solver (``synthesis.small_sdp``) beside CVXOPT's cone
+``--dense-backends``: the package's dense interior-point solver (``synthesis.lpv.small_sdp``) beside CVXOPT's cone
 solver on the dense problems the shipped cases solve (recorded during one run of each: the Wu et al. example
 rate-bounded and quadratic, the latter infeasible at every level, and unless ``--skip-beam`` the beam's
 bounded-rate controller reconstruction), each solved ``--repeats`` times by both in this process: medians,
@@ -113,8 +113,8 @@ def textbook_case() -> dict[str, Any]:
 
 
 def _record_dense_problems(run) -> list[tuple]:
-    """The arguments of every dense solve (``synthesis.small_sdp._pd_solve``) while ``run()`` runs."""
-    import synthesis.small_sdp as small_sdp
+    """The arguments of every dense solve (``synthesis.lpv.small_sdp._pd_solve``) while ``run()`` runs."""
+    import synthesis.lpv.small_sdp as small_sdp
 
     calls: list[tuple] = []
     original = small_sdp._pd_solve
@@ -139,7 +139,7 @@ def _compare_dense(args: tuple, kwargs: dict, repeats: int) -> dict[str, Any]:
 
     import numpy as np
 
-    import synthesis.small_sdp as small_sdp
+    import synthesis.lpv.small_sdp as small_sdp
 
     blocks, Q, c, const, x0, max_iter, gap_tol, _ = args
     n = x0.size

@@ -45,19 +45,16 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-from synthesis.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
 from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
 from synthesis.lmi import (RECONSTRUCTIONS, RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
                            rs_balancing, solve_rs, solve_rs_rate_bounded)
 from synthesis.params import DEFAULT_LOAD_RATE_N_PER_S, DesignParams
+from synthesis.lpv.core import SynthesisError, _closed_loop_lyapunov, lyapunov_factors  # noqa: F401  (the toolbox's)
 
 __all__ = ["SynthesisOptions", "SynthesisResult", "SynthesisError", "synthesize", "design_coordinates", "bisect_gamma",
            "balanced_truncation_transform", "lyapunov_factors", "DEFAULT_LOAD_RATE_N_PER_S"]
-
-
-class SynthesisError(RuntimeError):
-    """The synthesis could not produce a controller (infeasible up to the bound, or a numerical failure)."""
 
 
 @dataclass(frozen=True)
@@ -259,40 +256,12 @@ def _to_physical(k: VertexController, omega_0: float, y_scale: float) -> VertexC
                             objective=k.objective)
 
 
-def lyapunov_factors(X: NDArray, Y: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """M, N with ``N M' = I - X Y``, the factorisation :func:`synthesis.lmi.reconstruct_vertex` needs.
-
-    Split evenly through the SVD of ``I - Y X = M N'`` (its transpose), so that M and N share
-    the conditioning of I - X Y. The order matters when X and Y do not commute: with
-    ``M N' = I - X Y`` instead, the reconstructed closed loop is not the one the LMI certified
-    (measured: unstable, max real part +3.2e3 in scaled time, on a vertex in non-balanced
-    coordinates). In the coordinates :func:`synthesize` uses, X and Y are diagonal up to
-    round-off and both orders agree.
-    """
-    U, sv, Vt = np.linalg.svd(np.eye(X.shape[0]) - Y @ X)
-    return U * np.sqrt(sv), Vt.T * np.sqrt(sv)
-
-
-def _closed_loop_lyapunov(X: NDArray, Y: NDArray, M: NDArray, N: NDArray) -> NDArray[np.float64]:
-    """The closed-loop Lyapunov matrix of the change of variables: X_cl Pi_1 = Pi_2 (Scherer et al. 1997).
-
-    Pi_1 = [[Y, I], [M', 0]], Pi_2 = [[I, X], [0, N']] for the factorisation N M' = I - X Y
-    of :func:`lyapunov_factors`; states ordered [plant, controller].
-    """
-    k = X.shape[0]
-    I, Z = np.eye(k), np.zeros((k, k))
-    Pi1 = np.block([[Y, I], [M.T, Z]])
-    Pi2 = np.block([[I, X], [Z, N.T]])
-    X_cl = np.linalg.solve(Pi1.T, Pi2.T).T
-    return (X_cl + X_cl.T) / 2
-
-
 def bisect_gamma(verts: list[Vertex], options: SynthesisOptions, solver: SolverChoice | None = None,
                  say: Callable[[str, float], None] | None = None,
                  solve: Callable[[float], Any] | None = None,
                  first: Any = None, confirm_first: bool = True) -> tuple[float, float, "RSSolution", list[dict]]:
     """Bracket, then bisect (geometrically) the smallest gamma at which :func:`solve_rs` is feasible
-    (:func:`synthesis.bisection.smallest_level`).
+    (:func:`synthesis.lpv.bisection.smallest_level`).
 
     ``solve(gamma)`` replaces :func:`solve_rs` (e.g. the rate-bounded problem); it returns an
     object with ``feasible``, ``status`` and ``seconds``. ``first``: a solution of the problem with

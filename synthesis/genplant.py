@@ -27,43 +27,9 @@ from synthesis.model.plant import LPVPlant, build_plant
 from synthesis.integral import integral_gain
 from synthesis.params import DesignParams
 from synthesis.weights import W_n, W_r, W_y
+from synthesis.lpv.core import Vertex  # noqa: F401  (the toolbox's partitioned state space, re-exported)
 
 __all__ = ["GeneralizedPlant", "Vertex", "build_generalized_plant"]
-
-
-@dataclass(frozen=True)
-class Vertex:
-    """The generalised plant frozen at one load: ``x' = A x + B1 w + B2 u``, ``z = C1 x + D11 w + D12 u``,
-    ``y = C2 x + D21 w`` (D22 = 0)."""
-
-    A: NDArray[np.float64]
-    B1: NDArray[np.float64]
-    B2: NDArray[np.float64]
-    C1: NDArray[np.float64]
-    C2: NDArray[np.float64]
-    D11: NDArray[np.float64]
-    D12: NDArray[np.float64]
-    D21: NDArray[np.float64]
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[0]
-
-    def transformed(self, T: NDArray, keep: int | None = None) -> "Vertex":
-        """State similarity x = T x_new, optionally keeping only the first ``keep`` new states."""
-        k = self.n if keep is None else keep
-        return self.projected(np.linalg.inv(T)[:k, :], T[:, :k])
-
-    def projected(self, W: NDArray, V: NDArray) -> "Vertex":
-        """Petrov-Galerkin projection ``x_new = W x``, ``x ~ V x_new`` (W V = I): A -> W A V, B -> W B, C -> C V."""
-        return Vertex(A=W @ self.A @ V, B1=W @ self.B1, B2=W @ self.B2, C1=self.C1 @ V, C2=self.C2 @ V,
-                      D11=self.D11, D12=self.D12, D21=self.D21)
-
-    def scaled(self, omega_0: float, y_scale: float) -> "Vertex":
-        """Frequency scaling s = omega_0 s~ (H-inf norm invariant) and measurement scaling y~ = y / y_scale."""
-        r = np.sqrt(omega_0)
-        return Vertex(A=self.A / omega_0, B1=self.B1 / r, B2=self.B2 / r, C1=self.C1 / r,
-                      C2=self.C2 / (r * y_scale), D11=self.D11, D12=self.D12, D21=self.D21 / y_scale)
 
 
 @dataclass(frozen=True)

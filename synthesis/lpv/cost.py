@@ -1,6 +1,6 @@
 """What a gridded LPV problem will cost, before it is solved; a memory budget and a wall-clock limit.
 
-The dense interior-point solver (``synthesis.small_sdp``, the default backend) holds, per LMI block
+The dense interior-point solver (``synthesis.lpv.small_sdp``, the default backend) holds, per LMI block
 of size m, its coefficients against every variable (m^2 x n_vars numbers), and the Schur complement
 (n_vars^2); each iteration costs about sum(m^2) n_vars^2 + n_vars^3 / 3 flops. Those numbers grow
 with the fourth power of the state count: a 64-state plant on the Wu example's grid and basis needs

@@ -8,7 +8,7 @@ grid point rho_i and every extreme rate nu of d rho/dt:
     N_S' [A' S + S A + nu dS/drho, S B1, C1'; B1' S, -g I, D11'; C1, D11, -g I] N_S < 0
     [R, alpha I; alpha I, S] >= 0,   R, S <= beta I
 
-(N_R, N_S: bases of the null spaces of [B2', D12'] and [C2, D21], ``synthesis.lmi``). The LMIs
+(N_R, N_S: bases of the null spaces of [B2', D12'] and [C2, D21], ``synthesis.lpv.core``). The LMIs
 are affine in nu, so the two rate bounds cover every rate in between; they are imposed on the
 grid only (a gridded condition, as in LPVTools). For p parameters nu dR/drho is sum_j nu_j dR/drho_j,
 imposed at the vertices nu of the rate box (:class:`Basis`). A basis with zero derivatives makes a matrix
@@ -42,11 +42,9 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-from synthesis.gainsched import _closed_loop_lyapunov  # the beam's formula, one for both
-from synthesis.genplant import Vertex
-from synthesis.small_sdp import min_linear_lmi, min_norm_lmi
-from synthesis.lmi import (_ACCEPTED, DENSE, RECONSTRUCTION_GAP_TOL, SolverChoice, _brl, _controller_from_hats, _embed,
-                           _hats_from_vector, _null_bases, _sgc_lmi, _sgc_shapes, _sym)
+from synthesis.lpv.small_sdp import min_linear_lmi, min_norm_lmi
+from synthesis.lpv.core import (_ACCEPTED, DENSE, RECONSTRUCTION_GAP_TOL, SolverChoice, Vertex, _brl, _closed_loop_lyapunov,
+                                 _controller_from_hats, _embed, _hats_from_vector, _null_bases, _sgc_lmi, _sgc_shapes, _sym)
 
 __all__ = ["Basis", "GridLMISolution", "solve_synthesis_lmi", "synthesis_residual", "reconstruct", "reconstruct_explicit",
            "GridController", "analysis_lmi", "analysis_residual", "AnalysisSolution"]
@@ -353,7 +351,7 @@ def _unit(n_vars: int, i: int, sign: float = 1.0) -> NDArray:
 
 def _solve_synthesis_lmi_dense(parts, bR: Basis, bS: Basis, rates, gamma, alpha, beta_max, maximize_coupling,
                                solver: SolverChoice, r_points, coupling_points) -> GridLMISolution:
-    """:func:`solve_synthesis_lmi` by :func:`synthesis.small_sdp.min_linear_lmi` (``solver.name == "dense"``).
+    """:func:`solve_synthesis_lmi` by :func:`synthesis.lpv.small_sdp.min_linear_lmi` (``solver.name == "dense"``).
 
     The same LMIs, from the same numpy block functions the residual check uses: the variables are the
     upper triangles of R_k and S_k, then g (when minimised) and t (when the coupling is maximised).
@@ -449,7 +447,7 @@ class GridController:
 
 
 def _sgc_with_rates(v: Vertex, X, Y, gamma: float, hats, dX, dY, nu: float, lib):
-    """SGC LMI (``synthesis.lmi._sgc_lmi``) plus nu * [[-dY, 0], [0, dX]] on its Lyapunov blocks (for p > 1
+    """SGC LMI (``synthesis.lpv.core._sgc_lmi``) plus nu * [[-dY, 0], [0, dX]] on its Lyapunov blocks (for p > 1
     parameters dX, dY are lists of partial derivatives and nu a vertex: sum_j nu_j [[-dY_j, 0], [0, dX_j]])."""
     L = _sgc_lmi(v, X, Y, gamma, *hats, lib)
     size, n = L.shape[0], v.n
@@ -508,7 +506,7 @@ def _reconstruct_point(v: Vertex, X, Y, M, N, gamma: float, dX, dY, use_rates, m
                        solver: SolverChoice, gap_tol: float, x0=None):
     """One grid point of :func:`reconstruct`: (SGC values or None, status, largest BRL eigenvalue, seconds).
 
-    Solved by :func:`synthesis.small_sdp.min_norm_lmi`, a dense primal-dual method (Clarabel took 0.8 s per Wu
+    Solved by :func:`synthesis.lpv.small_sdp.min_norm_lmi`, a dense primal-dual method (Clarabel took 0.8 s per Wu
     et al. grid point, ~30 ms per iteration on its sparse KKT system; measured), whatever ``solver.name``
     is; ``x0``: a starting point (the SGC variables, flattened). The returned point is judged by the
     eigenvalue check.
@@ -542,7 +540,7 @@ def _central_hats(v: Vertex, X: NDArray, Y: NDArray, gamma: float) -> tuple | No
     """SGC variables (A^, B^, C^, D^) in closed form from X = S(rho), Y = R(rho) at one point, or None.
 
     The explicit route of Gahinet (Automatica 32, 1996) and Apkarian & Adams (1998), which LPVTools'
-    ``lpvsyn`` takes, written in the SGC variables of :func:`synthesis.lmi._sgc_lmi` with D^ = 0:
+    ``lpvsyn`` takes, written in the SGC variables of :func:`synthesis.lpv.core._sgc_lmi` with D^ = 0:
     with G = [[-g I, D11'], [D11, -g I]] < 0 (the w and z blocks), the Schur complement of the SGC LMI
     on G splits into the state-feedback part (rows Y), quadratic in C^, and the filter part (rows X),
     quadratic in B^. C^ and B^ are their minimisers (in the matrix order: each part is then the smallest
@@ -724,7 +722,7 @@ def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[fl
 
 def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: SolverChoice,
                         positivity_points) -> AnalysisSolution:
-    """:func:`analysis_lmi` by :func:`synthesis.small_sdp.min_linear_lmi` (``solver.name == "dense"``): the
+    """:func:`analysis_lmi` by :func:`synthesis.lpv.small_sdp.min_linear_lmi` (``solver.name == "dense"``): the
     upper triangles of P_k, then g when it is minimised."""
     t_build = time.perf_counter()
     n = loops[0][0][0].shape[0]

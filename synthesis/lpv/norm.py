@@ -15,8 +15,8 @@ from typing import Callable
 
 import numpy as np
 
-from synthesis.bisection import NoFeasibleLevel, smallest_level
-from synthesis.lmi import SolverChoice, closed_loop
+from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.core import SolverChoice, closed_loop
 from synthesis.lpv.lmis import Basis, analysis_lmi
 from synthesis.lpv.syn import LPVController
 from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling

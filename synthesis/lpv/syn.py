@@ -5,7 +5,7 @@ The route, as in LPVTools' ``lpvsyn`` with its default ``BackOff`` method:
 1. The smallest level g_min of the synthesis LMIs (``synthesis.lpv.lmis``): g is a variable of
    the same SDP, minimised in one solve and re-checked by eigenvalues. If the solver's optimum
    fails that check, a bisection on the fixed-level problem from there (``SynthesisOptions``'
-   bisection of ``synthesis.gainsched``) finds it instead.
+   bisection of ``synthesis.lpv.bisection``) finds it instead.
 2. Back-off: at g = ``backoff`` x g_min, the solution that maximises the smallest eigenvalue of
    [R, I; I, S] (the best-conditioned I - S R), so that the controller is well conditioned.
 3. The controller at every grid point by explicit formulas from R(rho), S(rho) (``lmis.reconstruct_explicit``,
@@ -31,13 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rt_core.schedule import PiecewiseAffine
-from synthesis.bisection import NoFeasibleLevel, smallest_level
-from synthesis.gainsched import SynthesisError, lyapunov_factors
-from synthesis.lmi import SolverChoice, rs_balancing
+from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.core import SolverChoice, SynthesisError, Vertex, lyapunov_factors, rs_balancing
 from synthesis.lpv.lmis import Basis, GridController, reconstruct, reconstruct_explicit, solve_synthesis_lmi
-from synthesis.genplant import Vertex
 from synthesis.lpv.system import GridInterpolant, GriddedLPV, LPVError, diagonal_scaling
-from synthesis.small_sdp import one_blas_thread
+from synthesis.lpv.small_sdp import one_blas_thread
 
 __all__ = ["lpvsyn", "controller_on", "min_gamma", "lti_lower_bound", "LPVSynResult", "LPVController", "DEFAULT_BACKOFF"]
 
@@ -259,7 +257,7 @@ def _min_gamma(parts, bR, bS, rates, plant, choice, beta_max, gamma_rtol, say, l
     """(gamma_min, its solution, the LTI bound): a lower bound from the frozen LTI problems, an upper one
     from one minimising solve. Its level is taken when the eigenvalue check certifies it; with
     ``confirm`` (or when the solve was not accepted) the fixed-level problem runs between the bounds
-    (:func:`synthesis.bisection.smallest_level`): a certified minimum is confirmed by one check at
+    (:func:`synthesis.lpv.bisection.smallest_level`): a certified minimum is confirmed by one check at
     level / (1 + gamma_rtol)."""
     t0 = time.perf_counter()
     lo = lti_lower_bound(plant, points)
@@ -404,7 +402,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         then does not depend on d rho/dt. Default False: R and S share the plant's basis, as in
         LPVTools, and the controller's A depends affinely on the rate.
     solver, eps
-        ``"dense"`` (default: ``synthesis.small_sdp``'s interior-point method on the dense problem; on the
+        ``"dense"`` (default: ``synthesis.lpv.small_sdp``'s interior-point method on the dense problem; on the
         Wu et al. example 6.5 s for gamma 0.9234, where Clarabel through cvxpy took 11 s for 0.9325,
         measured), ``"clarabel"`` or ``"scs"`` (through cvxpy); margin on the strict LMIs.
     beta_max

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rt_core.schedule import PiecewiseAffine
-from synthesis.genplant import Vertex
+from synthesis.lpv.core import Vertex
 
 __all__ = ["GriddedLPV", "LPVError", "constant_basis", "affine_basis", "trig_basis", "additive_basis", "tensor_grid",
            "GridInterpolant", "diagonal_scaling"]

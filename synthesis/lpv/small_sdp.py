@@ -518,7 +518,7 @@ def min_norm_lmi_clarabel(lmis: Callable[[NDArray], Sequence[NDArray]], objectiv
     iteration at 100 variables and two 25 x 25 blocks, against ~5 ms for :func:`_pd_solve`, measured).
 
     ``robust_kkt``: chordal decomposition off, static regularisation 1e-6, the settings
-    :class:`synthesis.lmi.SolverChoice` uses for the gridded problems. The status is Clarabel's.
+    :class:`synthesis.lpv.core.SolverChoice` uses for the gridded problems. The status is Clarabel's.
     """
     import clarabel
 

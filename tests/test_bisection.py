@@ -1,4 +1,4 @@
-"""synthesis.bisection.smallest_level: the one search every synthesis and analysis uses.
+"""synthesis.lpv.bisection.smallest_level: the one search every synthesis and analysis uses.
 
 The checks here are exact thresholds (feasible iff g >= G), so every count and level is known in
 advance; the solvers' side is tested through the syntheses (tests/test_synthesis.py, test_lpv.py).
@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from synthesis.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
 
 
 def threshold(G: float):

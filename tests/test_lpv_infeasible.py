@@ -13,7 +13,7 @@ import pytest
 from synthesis.gainsched import SynthesisError
 from synthesis.lpv import LPVInfeasible, lpvsyn, wu1996
 from synthesis.lpv.files import save_plant
-from synthesis.small_sdp import INFEASIBLE_RADIUS
+from synthesis.lpv.small_sdp import INFEASIBLE_RADIUS
 
 #: the verdict's time budget: the level-free solve and its certificate took 1.4-2.3 s in-process (measured; the
 #: bisection that it replaces gave up after 21 solves, 3.2 s here); 30 s leaves room for a loaded machine

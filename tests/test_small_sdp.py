@@ -1,9 +1,9 @@
-"""synthesis.small_sdp: the dense primal-dual solver of the controller reconstructions, against Clarabel and CVXOPT."""
+"""synthesis.lpv.small_sdp: the dense primal-dual solver of the controller reconstructions, against Clarabel and CVXOPT."""
 
 import numpy as np
 import pytest
 
-from synthesis.small_sdp import (INFEASIBLE_RADIUS, affine_coefficients, affine_lmi_blocks, certificate_radius,
+from synthesis.lpv.small_sdp import (INFEASIBLE_RADIUS, affine_coefficients, affine_lmi_blocks, certificate_radius,
                                  min_linear_lmi, min_linear_lmi_cvxopt, min_norm_lmi, min_norm_lmi_clarabel, svec)
 
 #: optimum values of the two dense solvers on the random feasible problems: both run to a relative duality gap of

@@ -597,12 +597,15 @@ def test_rate_bounded_synthesis_beats_the_arbitrary_rate_level_and_is_scheduled_
     # on the same design the arbitrary-rate problem is infeasible at 6 (the test above; measured 5.19 here)
     assert rb.gamma_bisection < 6.0
     F0, F1 = design.model.F_x_min, design.model.F_x_max
-    assert rb.schedule_knots == pytest.approx([F0, 0.5 * (F0 + F1), F1])
-    assert len(rb.controllers) == 3 and all(k.residual < 0 for k in rb.controllers)  # gridded BRL at every knot
+    # the grid's loads are knots, and the refinement added knots until the BRL was proven for every load
+    assert all(min(abs(k - F) for k in rb.schedule_knots) < 1e-9 for F in (F0, 0.5 * (F0 + F1), F1))
+    assert rb.projection["interval_proof"]["proven"] and len(rb.schedule_knots) == rb.projection["interval_proof"]["knots"]
+    assert len(rb.controllers) == len(rb.schedule_knots) and all(k.residual < 0 for k in rb.controllers)
     with pytest.raises(ValueError, match="piecewise affine"):
         rb.affine()
     art, disc = build_artifact(rb, design)
-    assert art.n_segments == 2 and art.meta["format_version"] == FORMAT_VERSION and len(disc) == 3
+    assert art.n_segments == len(rb.schedule_knots) - 1 and art.meta["format_version"] == FORMAT_VERSION
+    assert len(disc) == len(rb.schedule_knots)
     two = build_artifact(rb, design)[0]
     for F, k in zip(rb.schedule_knots, rb.controllers):  # the schedule passes through the knot controllers
         A, B, C, D = two.continuous_at(F)

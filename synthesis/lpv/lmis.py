@@ -757,4 +757,10 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
     res = analysis_residual(loops, bP, rates, Pv, g_val, positivity_points=positivity_points)
     if res < 0:
         return AnalysisSolution(out.status, g_val, Pv, out.seconds, res, build)
+    # an optimum on the boundary (the solver's accuracy): as the cvxpy branch, the smallest level slightly above
+    # it that checks (on the Wu example this saves lpvnorm its 7-solve bisection, measured)
+    for factor in ((1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2) if gamma is None else ()):
+        res_f = analysis_residual(loops, bP, rates, Pv, g_val * factor, positivity_points=positivity_points)
+        if res_f < 0:
+            return AnalysisSolution(out.status, g_val * factor, Pv, out.seconds, res_f, build)
     return AnalysisSolution(f"{out.status}_rejected", float("nan"), None, out.seconds, res, build)

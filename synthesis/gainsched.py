@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 import scipy.linalg
 
-from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.bisection import LevelFailed, NoFeasibleLevel, first_backoff, smallest_level
 from synthesis.discretize import affine_through
 from synthesis.genplant import GeneralizedPlant, Vertex, build_generalized_plant
 from synthesis.lmi import (RECONSTRUCTIONS, RSSolution, SolverChoice, VertexController, reconstruct_rate_bounded, reconstruct_vertex,
@@ -350,15 +350,17 @@ def synthesize(design: DesignParams, *, n_channels: int = 1, options: SynthesisO
     def solve(vs, g, alpha, beta):
         return solve_rs(vs, g, alpha=alpha, beta_max=beta, solver=solver)
 
-    for backoff in (options.backoff, *options.backoff_retry):
+    def attempt(backoff: float):
         gamma_d = backoff * hi
         verts, T2, final, beta_used = _design_level(verts_b, gamma_d, solve, lambda sol: sol.S, best, options, log)
-        if final is not None:
-            break
-        say(f"design level gamma = {gamma_d:.4g} failed; backing off further", 0.75)
-    if final is None:
-        raise SynthesisError(f"design-level LMI failed at every back-off {(options.backoff, *options.backoff_retry)} "
-                             f"and bound {options.beta_design}: {log[-len(options.beta_design):]}")
+        if final is None:
+            raise LevelFailed(f"design-level LMI failed at every bound {options.beta_design}: "
+                              f"{log[-len(options.beta_design):]}")
+        return gamma_d, verts, T2, final, beta_used
+
+    backoff, (gamma_d, verts, T2, final, beta_used) = first_backoff(
+        (options.backoff, *options.backoff_retry), attempt, what="arbitrary-rate synthesis",
+        on_failure=lambda b, msg: say(f"design level gamma = {b * hi:.4g} failed; backing off further", 0.75))
     # Reconstruct in the coordinates where R = S = diag(sigma): M and N are then diagonal
     # and share the conditioning of I - X Y evenly.
     T3, _ = rs_balancing(final.R, final.S)
@@ -451,25 +453,22 @@ def _synthesize_rate_bounded(gp: GeneralizedPlant, verts: list[Vertex], coords: 
                                      confirm_first=options.confirm_minimum)
     seconds["bisection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    failures = []
-    ctrl = None
-    for backoff in options.rate_backoff:
+    def attempt(backoff: float):
         gamma_d = backoff * hi
         vb, T2, final, beta_used = _design_level(verts, gamma_d, solve, lambda sol: sol.S0 + 0.5 * sol.S1, best,
                                                  options, log)
         if final is None:
-            failures.append(f"back-off {backoff}: design-level LMI failed at every bound {options.beta_design}")
-            continue
+            raise LevelFailed(f"design-level LMI failed at every bound {options.beta_design}")
         M, _ = lyapunov_factors(final.S0 + 0.5 * final.S1, final.R)
         try:
             ctrl = reconstruct_rate_bounded(vb, final.R, final.S0, final.S1, M, gamma_d, rate=rate, grid=grid,
                                             solver=solver, objective=options.reconstruction)
         except RuntimeError as exc:
-            failures.append(f"back-off {backoff}: {exc}")
-            continue
-        break
-    if ctrl is None:
-        raise SynthesisError("rate-bounded synthesis failed: " + "; ".join(failures))
+            raise LevelFailed(str(exc)) from None
+        return gamma_d, vb, T2, final, beta_used, ctrl
+
+    backoff, (gamma_d, vb, T2, final, beta_used, ctrl) = first_backoff(options.rate_backoff, attempt,
+                                                                        what="rate-bounded synthesis failed")
     seconds["design_lmi"] = time.perf_counter() - t0
     lams = np.linspace(0.0, 1.0, grid)
     proof = None

@@ -77,3 +77,20 @@ def test_a_custom_acceptance():
     check = lambda g: SimpleNamespace(gamma=g, certified=g >= 2.5)  # noqa: E731
     b = smallest_level(check, rtol=0.01, ok=lambda s: s.certified, start=3.75, lo=2.0, step=2.0)
     assert 2.5 <= b.hi <= 2.5 * 1.01 and b.best.certified
+
+
+def test_first_backoff_takes_the_first_level_that_works_and_names_every_failure():
+    from synthesis.lpv.bisection import LevelFailed, first_backoff
+    from synthesis.lpv.core import SynthesisError
+
+    seen = []
+
+    def attempt(b):
+        if b < 1.5:
+            raise LevelFailed(f"nothing at {b}")
+        return 10 * b
+
+    assert first_backoff((1.02, 1.1, 1.5, 2.0), attempt, what="x", on_failure=lambda b, m: seen.append(b)) == (1.5, 15.0)
+    assert seen == [1.02, 1.1]
+    with pytest.raises(SynthesisError, match=r"y: back-off 1.02: nothing at 1.02; back-off 1.1: nothing at 1.1"):
+        first_backoff((1.02, 1.1), attempt, what="y")

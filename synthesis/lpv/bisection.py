@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-__all__ = ["Bracket", "smallest_level", "NoFeasibleLevel"]
+__all__ = ["Bracket", "smallest_level", "NoFeasibleLevel", "LevelFailed", "first_backoff"]
 
 
 class NoFeasibleLevel(RuntimeError):
@@ -124,3 +124,25 @@ def smallest_level(check: Callable[[float], Any], *, rtol: float, ok: Callable[[
             lo = mid
         say(f"bisection: gamma in [{lo:.5g}, {hi:.5g}]", 0.1 + 0.6 * min(1.0, len(levels) / 12.0))
     return Bracket(lo=lo, hi=hi, best=best, n_solves=len(levels), levels=levels)
+
+
+class LevelFailed(RuntimeError):
+    """This back-off level gave no controller; the message says why (:func:`first_backoff` moves on)."""
+
+
+def first_backoff(factors, attempt: Callable[[float], Any], *, what: str,
+                  on_failure: Callable[[float, str], None] | None = None) -> tuple[float, Any]:
+    """The back-off loop of every synthesis: ``(b, attempt(b))`` for the first factor b of ``factors`` whose
+    attempt (design level, balancing, reconstruction at b x the smallest level) does not raise
+    :class:`LevelFailed`. When every one does, the error names ``what`` and each factor's reason."""
+    from synthesis.lpv.core import SynthesisError
+
+    failures = []
+    for b in factors:
+        try:
+            return b, attempt(b)
+        except LevelFailed as exc:
+            failures.append(f"back-off {b:g}: {exc}")
+            if on_failure is not None:
+                on_failure(b, str(exc))
+    raise SynthesisError(f"{what}: " + "; ".join(failures))

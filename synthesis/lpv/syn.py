@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rt_core.schedule import PiecewiseAffine
-from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
+from synthesis.lpv.bisection import LevelFailed, NoFeasibleLevel, first_backoff, smallest_level
 from synthesis.lpv.core import SolverChoice, SynthesisError, Vertex, lyapunov_factors, rs_balancing
 from synthesis.lpv.lmis import Basis, GridController, reconstruct, reconstruct_explicit, solve_synthesis_lmi
 from synthesis.lpv.system import GridInterpolant, GriddedLPV, LPVError, diagonal_scaling
@@ -452,9 +452,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
 
     # 2-3. back-off and controller
     t0 = time.perf_counter()
-    failures = []
-    ctrl = design = None
-    for b in (backoff, *backoff_retry):
+    def attempt(b: float) -> dict:
         g_d = b * g_min
         design = solve_synthesis_lmi(parts, bR, bS, rates, g_d, beta_max=beta_max, maximize_coupling=True,
                                      solver=choice)
@@ -463,8 +461,7 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
         if not design.feasible:  # the maximisation was not accepted: any feasible point at this level
             design = feasible(g_d)
         if not design.feasible:
-            failures.append(f"back-off {b}: the LMIs at {g_d:.5g} were not solved ({design.status})")
-            continue
+            raise LevelFailed(f"the LMIs at {g_d:.5g} were not solved ({design.status})")
         # reconstruct where R and S are equal and diagonal at the middle grid point (the beam's route does
         # the same): M and N then share the conditioning of I - S R evenly
         mid = where[plant.n_points // 2]
@@ -488,13 +485,14 @@ def lpvsyn(plant: GriddedLPV, *, quadratic: bool = False, backoff: float = DEFAU
                 ctrl, route = reconstruct(parts_b, bR, bS, rates, g_d, R_b, S_b, M, solver=choice), "per-point SDP"
                 log.append({"stage": "controller", "route": route, "gamma": g_d, "seconds": ctrl.seconds})
             except RuntimeError as exc2:
-                failures.append(f"back-off {b}: {exc}; {exc2}")
-                continue
+                raise LevelFailed(f"{exc}; {exc2}") from None
         finally:
             seconds["reconstruction"] = time.perf_counter() - t1
-        break
-    if ctrl is None:
-        raise SynthesisError("lpvsyn: no controller: " + "; ".join(failures))
+        return dict(g_d=g_d, design=design, T=T, R_b=R_b, S_b=S_b, M=M, ctrl=ctrl, route=route)
+
+    b, got = first_backoff((backoff, *backoff_retry), attempt, what="lpvsyn: no controller")
+    g_d, design, T, R_b, S_b, M, ctrl, route = (got[k] for k in ("g_d", "design", "T", "R_b", "S_b", "M", "ctrl",
+                                                                  "route"))
     ctrl = ctrl.take(where)  # back on every grid point
     seconds["backoff"] = time.perf_counter() - t0 - seconds.get("reconstruction", 0.0)
     seconds["total"] = time.perf_counter() - t_all

@@ -264,9 +264,9 @@ def test_wu_explicit_controller_certified_at_the_grid_points_and_stable_between(
 def test_wu_lpvnorm_on_a_4x_denser_grid(wu_result):
     """lpvnorm on the 25-point grid, the controller evaluated there by LPVController.at:
     - with its knots on the 25 points (controller_on: the explicit formulas there, no solve), certified at
-      <= 1.1 x gamma (measured 0.94422 = 1.0226 x gamma);
+      <= 1.1 x gamma (measured 0.93997 = 1.0180 x gamma);
     - the 7-point design's own knots: certified, but the linear interpolation of rho-trigonometric matrices
-      between knots 60 degrees apart costs the loop (measured 8.567, frozen norms up to 7.84 at the midpoints),
+      between knots 60 degrees apart costs the loop (measured 8.558, frozen norms up to 7.84 at the midpoints),
       so the bound is asserted only to be certified."""
     r = wu_result
     dense = wu1996.plant(DENSE_GRID)

@@ -628,6 +628,10 @@ def _sym_np(L: NDArray) -> NDArray:
 
 # --- analysis -----------------------------------------------------------------------------------
 
+#: iterations of the dense solver when the analysis LMI's level is minimised: on the Wu example it reaches its
+#: limit without the duality gap closing (100 iterations, 7.5 s) while its iterates certify a level within 1 %
+ANALYSIS_MAX_ITER = 40
+
 @dataclass(frozen=True)
 class AnalysisSolution:
     """Outcome of :func:`analysis_lmi`: the certified level (NaN unless accepted), P_k, status and check."""
@@ -748,8 +752,11 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
 
     c = _unit(n_vars, n_vars - 1) if gamma is None else None
     build = time.perf_counter() - t_build
-    out = min_linear_lmi(lmis, c, n_vars, slack=slack)
-    if out.h is None or out.status not in _ACCEPTED:  # as the cvxpy branches: a solution the solver accepts
+    out = min_linear_lmi(lmis, c, n_vars, slack=slack, max_iter=ANALYSIS_MAX_ITER if gamma is None else 100)
+    # as the cvxpy branches: a solution the solver accepts; and, minimising, the last iterate of one stopped at its
+    # iteration limit, which the eigenvalue check below certifies or not (lpvnorm then confirms its level by one
+    # fixed-level solve at level / 1.01, instead of bisecting from the frozen bound: 19 s -> see docs/lpv.md)
+    if out.h is None or (out.status not in _ACCEPTED and not (gamma is None and out.status == "user_limit")):
         return AnalysisSolution(out.status, float("nan"), None, out.seconds, float("nan"), build,
                                 out.certificate_radius)
     P_k, g_val = unpack(out.h)

@@ -202,7 +202,7 @@ def test_controller_file_round_trip(tmp_path, wu_result):
 #: the 4x denser grid of the checks between the grid points (18 points between the design's 7)
 DENSE_GRID = np.linspace(-np.pi, np.pi, 4 * (len(wu1996.GRID) - 1) + 1)
 #: the certificate on the dense grid may exceed the design level by this factor (the task's bound; measured
-#: 1.0226 with the knots on the 25 points, docs/lpv.md "Between the grid points")
+#: 1.0180 with the knots on the 25 points, docs/lpv.md "Between the grid points")
 DENSE_LEVEL_FACTOR = 1.1
 
 

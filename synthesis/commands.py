@@ -400,6 +400,9 @@ def _add_lpvnorm(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quadratic", action="store_true", help="one constant P (arbitrary rate)")
     p.add_argument("--solver", choices=["dense", "clarabel", "scs"], default="dense",
                    help="dense: the package's own interior-point method (default); clarabel, scs: through cvxpy")
+    p.add_argument("--between", choices=["grid", "affine"], default="grid",
+                   help="what the plant is between its grid points: grid (unknown: certified at the points, the "
+                        "default) or affine (e.g. A_0 + rho A_1 gridded: then proven for every rho, or where it fails)")
     p.add_argument("--json", action="store_true")
     _add_cost_arguments(p)
     p.set_defaults(func=_cmd_lpvnorm)
@@ -451,7 +454,8 @@ def _cmd_lpvnorm(args: argparse.Namespace) -> int:
     try:
         with prog, time_limit(seconds):
             update(f"lpvnorm: {size.variables} variables, {size.blocks} LMI blocks", 0.0)
-            res = lpvnorm(plant, K, quadratic=args.quadratic, solver=args.solver, progress=update)
+            res = lpvnorm(plant, K, quadratic=args.quadratic, solver=args.solver, progress=update,
+                          between=args.between)
     except TimeLimitReached as exc:
         return _time_limit_reached("lpvnorm", exc, size, args.json, plant=args.plant, controller=args.controller,
                                    gamma=None)

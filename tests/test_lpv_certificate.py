@@ -101,3 +101,37 @@ def test_refine_knots_from_the_synthesis_grid_finds_the_shipped_knots(default_lo
                                   (d["rate"], -d["rate"]), 1.01 * art.gamma)
     assert np.asarray(knots) * (F1 - F0) + F0 == pytest.approx(art.knots, abs=1e-6)
     assert all(m > 0 for m, _ in margins)
+
+
+def _affine_plant(points: int):
+    """The Wu interconnection at rho = 0 with A(rho) = A_0 + rho A_1 (affine), on ``points`` grid points of [-1, 1]."""
+    from synthesis.lpv import GriddedLPV, wu1996
+
+    A0, B, C, D = wu1996.plant_matrices(0.0)
+    A1 = np.zeros_like(A0)
+    A1[0, 0], A1[1, 2] = 0.6, 0.8
+    return GriddedLPV.from_function(lambda r: (A0 + r * A1, B, C, D), np.linspace(-1, 1, points), n_u=2, n_y=2)
+
+
+def test_lpvnorm_between_affine_proves_every_rho_of_an_affine_plant_and_says_where_it_cannot():
+    from synthesis.lpv import lpvnorm, lpvsyn, wu1996
+
+    plant = _affine_plant(5)
+    K = lpvsyn(plant, quadratic=True).controller
+    grid_only = lpvnorm(plant, K, quadratic=True)
+    assert grid_only.certificate["every_load"] is False
+    proven = lpvnorm(plant, K, quadratic=True, between="affine")
+    cert = proven.certificate
+    assert cert["every_load"] and cert["level"] == pytest.approx(proven.gamma) and cert["interval_min_margin"] > 0
+    # a frozen loop between the grid points (plant and K interpolated, as assumed) stays below the level proven
+    import control
+    from synthesis.lpv.core import Vertex, closed_loop
+
+    for r in (-0.9, -0.3, 0.1, 0.77):
+        A, B, C, D = plant.at(r)
+        v = Vertex(A=A, B1=B[:, :5], B2=B[:, 5:], C1=C[:4], C2=C[4:], D11=D[:4, :5], D12=D[:4, 5:], D21=D[4:, :5])
+        assert float(control.norm(control.ss(*closed_loop(v, *K.at(r))), p="inf", tol=1e-8)) <= cert["level"]
+    # a controller whose A depends on d rho/dt (the Wu design's): not what the proof takes, and it says so
+    wu = wu1996.plant()
+    bad = lpvnorm(wu, lpvsyn(wu).controller, between="affine").certificate
+    assert bad["every_load"] is False and "rate-dependent controller" in bad["interval_error"]

@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
 from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
-from synthesis.lpv.core import SolverChoice, closed_loop
+from synthesis.lpv.core import SolverChoice, Vertex, closed_loop
 from synthesis.lpv.lmis import Basis, analysis_lmi
 from synthesis.lpv.syn import LPVController
 from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
@@ -34,11 +35,15 @@ class LPVNormResult:
     quadratic: bool
     seconds: dict = field(default_factory=dict)
     n_points: int = 0  # grid points the analysis holds at
+    interval: dict | None = None  # the proof for every rho (``between="affine"``), else None
 
     @property
     def certificate(self) -> dict:
-        """What is certified: the grid points only. A gridded plant is known at its grid points; between
-        them nothing is assumed of it, so no statement for every rho (``every_load`` false)."""
+        """What is certified. By default the grid points only: a gridded plant is known at its grid points,
+        and between them nothing is assumed of it (``every_load`` false). With ``between="affine"`` (the
+        plant affine between its grid points) the proof for every rho of the grid's range, when it holds."""
+        if self.interval is not None:
+            return {**self.interval, "points": self.n_points}
         return {"every_load": False, "method": "grid points (the plant is known there only)",
                 "level": self.gamma if self.certified else float("nan"), "points": self.n_points}
 
@@ -77,13 +82,22 @@ def frozen_hinf(loops: list[list[tuple]]) -> float:
 
 def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, basis: Basis | None = None,
             solver: str = "dense", eps: float = 1e-7, x_min: float = 1e-6,
-            gamma_rtol: float = 0.01, progress: Callable[[str, float], None] | None = None) -> LPVNormResult:
+            gamma_rtol: float = 0.01, progress: Callable[[str, float], None] | None = None,
+            between: str = "grid") -> LPVNormResult:
     """Induced L2 gain bound of lft(plant, K) on the plant's grid and rate bounds.
 
     ``quadratic``: one P for all rho (arbitrary rate). ``basis``: P's basis (default the plant's).
     The level is minimised in one solve; when that solve is not accepted, fixed levels are bisected
     from the largest frozen norm up, to ``gamma_rtol``.
+
+    ``between``: what is known of the plant between its grid points. ``"grid"`` (default): nothing; the
+    certificate holds at the grid points. ``"affine"``: the plant is affine in rho between them (e.g. a
+    model A(rho) = A_0 + rho A_1 gridded); then, one parameter and a controller that does not depend on
+    the rate, the BRL with P(rho) interpolated affinely between the grid values of the solution is proven
+    for every rho of the range (``synthesis.lpv.certificate``), or the result says where it fails.
     """
+    if between not in ("grid", "affine"):
+        raise LPVError(f"between: expected 'grid' or 'affine', got {between!r}")
     say = progress or (lambda msg, frac: None)
     t_all = time.perf_counter()
     bP = basis or (Basis.constant_on(plant.n_points) if quadratic or plant.quadratic
@@ -132,6 +146,72 @@ def lpvnorm(plant: GriddedLPV, K: LPVController, *, quadratic: bool = False, bas
     except NoFeasibleLevel:
         sol = tried[-1]  # not certified: reported as such
     seconds["lmi"] = time.perf_counter() - t0
+    interval = (_interval_proof(plant, K, bP, sol, d, say,
+                                lambda g: analysis_lmi(loops, bP, rates, g, x_min=x_min, solver=choice))
+                if between == "affine" else None)
     seconds["total"] = time.perf_counter() - t_all
     return LPVNormResult(sol.gamma, sol.status, sol.certified, sol.residual, mf, bP.constant, seconds,
-                         plant.n_points)
+                         plant.n_points, interval)
+
+
+#: levels (x the certified one) at which :func:`_interval_proof` tries the proof for every rho
+INTERVAL_LEVELS = (1.0, 1.01, 1.05, 1.1)
+
+
+def _interval_proof(plant: GriddedLPV, K: LPVController, bP: Basis, sol, d: NDArray, say,
+                    resolve: Callable[[float], object]) -> dict:
+    """The BRL for every rho of the grid's range, the plant and K affine between grid points, P interpolated
+    affinely between the solution's grid values (its slopes the rate term): ``synthesis.lpv.certificate``.
+
+    First with the P of the certified level; that one sits on the LMIs' boundary at the grid points, with no
+    room between them, so then with the P of a fixed-level solve (``resolve(g)``) at each of
+    :data:`INTERVAL_LEVELS` above it, an interior point."""
+    from synthesis.lpv.certificate import METHOD, affinity_error, interval_margin, positive_definite
+
+    out = {"every_load": False, "method": "plant affine between grid points; " + METHOD, "level": float("nan")}
+    if plant.n_params != 1 or not sol.certified or plant.n_points < 2:
+        why = ("several parameters" if plant.n_params != 1 else "no level certified on the grid" if not sol.certified
+               else "one grid point")
+        return {**out, "interval_error": f"not attempted: {why}"}
+    say("proof for every rho between the grid points", 0.97)
+    rho = np.asarray(plant.rho, dtype=float)
+
+    nw, nz = plant.n_w, plant.n_z
+
+    def loop_at(r: float):
+        A, B, C, D = plant.at(float(r))  # the plant between grid points, affinely (the runtime's rule)
+        v = Vertex(A=A, B1=B[:, :nw], B2=B[:, nw:], C1=C[:nz], C2=C[nz:], D11=D[:nz, :nw], D12=D[:nz, nw:],
+                   D21=D[nz:, :nw])
+        A, B, C, D = closed_loop(v, *K.at(float(r), 0.0))
+        return A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D
+
+    affine = affinity_error(loop_at, rho)
+    if not affine < 1e-9:
+        return {**out, "affinity_error": affine,
+                "interval_error": f"the closed loop is not affine between grid points (deviation {affine:.2g}): "
+                                  f"the plant's B2, C2, D12 or D21 depend on rho"}
+    if K.rate_dependent:  # its A depends on d rho/dt: the loop is one per rate, not what the proof takes
+        return {**out, "affinity_error": affine, "interval_error": "not attempted: a rate-dependent controller"}
+    loops = [loop_at(float(r)) for r in rho]
+    rates = tuple(float(np.ravel(r)[0]) for r in plant.rates) if not bP.constant else (0.0,)
+    candidates = [(1.0, sol)] + [(f, None) for f in INTERVAL_LEVELS[1:]]
+    best = None  # (margin, worst rho) of the candidate that came closest
+    for f, cand in candidates:
+        cand = cand if cand is not None else resolve(f * sol.gamma)
+        if cand.P is None:
+            continue
+        P = [bP.at(cand.P, i) for i in range(plant.n_points)]
+        if not positive_definite(P):
+            continue
+        margins = interval_margin(rho, loops, rates, P, f * sol.gamma)
+        s = int(np.argmin([m for m, _ in margins]))
+        if margins[s][0] > 0:
+            return {**out, "every_load": True, "level": f * sol.gamma, "interval_min_margin": float(margins[s][0]),
+                    "interval_worst_rho": float(margins[s][1]), "affinity_error": affine}
+        if best is None or margins[s][0] > best[0]:
+            best = margins[s]
+    if best is None:
+        return {**out, "affinity_error": affine, "interval_error": "no positive definite P at the levels tried"}
+    return {**out, "interval_min_margin": float(best[0]), "interval_worst_rho": float(best[1]),
+            "affinity_error": affine, "interval_error": f"not proven up to {INTERVAL_LEVELS[-1]} x the level: fails "
+                                                        f"near rho = {best[1]:.4g}"}

@@ -35,7 +35,8 @@ depend on the scheduling parameter (true here, see ``synthesis.genplant``):
    S(lam) affine in the normalised load and R constant on a load grid,
    :func:`reconstruct_rate_bounded` for the scheduled controller, and
    :func:`brl_rate_certificate` for its analysis. Gridded conditions: they hold at the grid
-   loads, and the frozen checks of ``synthesis.verify`` cover the loads in between.
+   loads; between them ``synthesis.lpv.certificate`` proves the BRL of the controller the runtime
+   evaluates (the synthesis adds knots where it fails, ``synthesis.gainsched._refined``).
 
 Strict inequalities are imposed with a margin ``eps`` well above the solver tolerance.
 Every solution is checked a posteriori by computing the eigenvalues of the LMIs at the

@@ -513,13 +513,11 @@ def _refined(verts: list[Vertex], ctrl, lams: NDArray, rate: float, level: float
     coordinates where P_cl(1/2) = I (a congruence: the BRL's sign is the same, its bound tighter).
     """
     from synthesis.lmi import _interpolated, closed_loop
-    from synthesis.lpv.certificate import brl_matrix, refine_knots
+    from synthesis.lpv.certificate import brl_matrix, identity_coordinates, refine_knots
     from synthesis.lpv.lmis import GridController
 
     P0, P1 = ctrl.P_cl[0], ctrl.P_cl[-1] - ctrl.P_cl[0]
-    w, U = np.linalg.eigh(P0 + 0.5 * P1)
-    T = U / np.sqrt(w)
-    Ti = np.linalg.inv(T)
+    T, Ti = identity_coordinates(P0 + 0.5 * P1)  # positive definite: the reconstruction's Lyapunov matrix
 
     def loop_at(lam):
         A, B, C, D = closed_loop(_interpolated(verts[0], verts[1], lam), *ctrl.at(lam))

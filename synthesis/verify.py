@@ -70,15 +70,15 @@ def _interval_certificate(art: ControllerArtifact, gp1, W: NDArray, V: NDArray, 
     at the artifact's knots (the controller as the runtime evaluates it: affine between them), P(lam) =
     X_cl + lam P1, in coordinates where P(1/2) = I. The first of :data:`INTERVAL_LEVELS` proven on every
     segment is the level; ``every_load`` false when none is, or the loop is not affine between knots."""
-    from synthesis.lpv.certificate import METHOD, affinity_error, interval_margin, positive_definite
+    from synthesis.lpv.certificate import (METHOD, affinity_error, identity_coordinates, interval_margin,
+                                          positive_definite)
 
     F0, F1 = art.F_x_min, art.F_x_max
-    w, U = np.linalg.eigh(X_cl + 0.5 * P1)
-    if w.min() <= 0:
+    coords = identity_coordinates(X_cl + 0.5 * P1)
+    if coords is None:
         return {"every_load": False, "method": METHOD, "level": math.nan,
                 "interval_error": "the recorded X_cl(1/2) is not positive definite"}
-    T = U / np.sqrt(w)
-    Ti = np.linalg.inv(T)
+    T, Ti = coords
 
     def loop_at(lam: float):
         F = F0 + lam * (F1 - F0)
@@ -93,13 +93,15 @@ def _interval_certificate(art: ControllerArtifact, gp1, W: NDArray, V: NDArray, 
                 "interval_error": f"the closed loop is not affine between knots (deviation {affine:.2g})"}
     loops = [loop_at(float(k)) for k in knots]
     P = [T.T @ (X_cl + float(k) * P1) @ T for k in knots]
-    pd = positive_definite(P)
+    if not positive_definite(P):
+        return {**out, "every_load": False, "level": math.nan,
+                "interval_error": "the recorded X_cl is not positive definite at every knot"}
     for f in INTERVAL_LEVELS:
         margins = interval_margin(knots, loops, (rate, -rate), P, f * gamma)
         s = int(np.argmin([m for m, _ in margins]))
-        if pd and margins[s][0] > 0:
+        if margins[s][0] > 0:
             break
-    proven = bool(pd and margins[s][0] > 0)
+    proven = bool(margins[s][0] > 0)
     return {**out, "every_load": proven, "level": f * gamma if proven else math.nan,
             "interval_min_margin": float(margins[s][0]),
             "interval_worst_load_N": float(F0 + margins[s][1] * (F1 - F0)),
@@ -302,11 +304,12 @@ def lti_vertex_gammas(design: DesignParams, F_x_min: float, F_x_max: float,
 
 def _preconditioned(loops: list[tuple], P: NDArray) -> list[tuple] | None:
     """The closed loops in coordinates where the Lyapunov matrix P is I (None if P is not positive definite)."""
-    w, U = np.linalg.eigh(P)
-    if w.min() <= 0:
+    from synthesis.lpv.certificate import identity_coordinates
+
+    coords = identity_coordinates(P)
+    if coords is None:
         return None
-    T = U @ np.diag(w ** -0.5)   # T' P T = I
-    Ti = np.linalg.inv(T)
+    T, Ti = coords
     return [(Ti @ A @ T, Ti @ B, C @ T, D) for A, B, C, D in loops]
 
 

@@ -25,7 +25,7 @@ from synthesis.export import DEFAULT_ARTIFACT  # noqa: E402
 from synthesis.genplant import build_generalized_plant  # noqa: E402
 from synthesis.integral import integral_gain  # noqa: E402
 from synthesis.lmi import closed_loop  # noqa: E402
-from synthesis.lpv.certificate import brl_matrix  # noqa: E402
+from synthesis.lpv.certificate import brl_matrix, identity_coordinates  # noqa: E402
 from synthesis.params import DesignParams  # noqa: E402
 
 
@@ -40,9 +40,7 @@ def main(out: Path) -> None:
     shipped = V._peeled(V.split_channels(art)[0], integral_gain(design.weights))
     grid = np.linspace(art.F_x_min, art.F_x_max, 7)
     coarse = PiecewiseAffine.through(grid, [dict(zip("ABCD", shipped.at(F))) for F in grid]).select(tuple("ABCD"))
-    w, U = np.linalg.eigh(X_cl + 0.5 * P1)
-    T = U / np.sqrt(w)  # coordinates where X_cl at the middle load is I (the proof's)
-    Ti = np.linalg.inv(T)
+    T, Ti = identity_coordinates(X_cl + 0.5 * P1)  # coordinates where X_cl at the middle load is I (the proof's)
     F = np.linspace(art.F_x_min, art.F_x_max, 800)
 
     def worst(ctrl, Fx):

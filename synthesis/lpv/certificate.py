@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["affinity_error", "brl_matrix", "segment_brl", "segment_margin", "interval_margin", "refine_knots",
-           "positive_definite", "METHOD", "ROUNDING"]
+           "positive_definite", "identity_coordinates", "METHOD", "ROUNDING"]
 
 METHOD = ("P affine between knots; the BRL on each segment, a degree-2 matrix polynomial, bounded on halved "
           "pieces by its end values and its curvature (every value of the interval)")
@@ -140,6 +140,16 @@ def interval_margin(knots: Sequence[float], loops: Sequence[Loop], rates: Sequen
     return out
 
 
+def identity_coordinates(P: NDArray) -> tuple[NDArray, NDArray] | None:
+    """(T, T^-1) with T' P T = I, or None when P is not positive definite: the congruence in which a proof
+    runs best (the BRL's sign does not change, its eigenvalue bounds get tighter)."""
+    w, U = np.linalg.eigh(_sym(P))
+    if w.min() <= 0:
+        return None
+    T = U / np.sqrt(w)
+    return T, np.linalg.inv(T)
+
+
 def positive_definite(P: Sequence[NDArray]) -> bool:
     """Every knot value > 0: then P(rho) > 0 on every segment (a convex combination of its ends)."""
     return all(float(np.linalg.eigvalsh(_sym(Pk)).min()) > 0 for Pk in P)
@@ -158,9 +168,13 @@ def refine_knots(knots: Sequence[float], loop_at: Callable[[float], Loop], P_at:
     """
     ks = [float(k) for k in knots]
     cache = {k: (loop_at(k), P_at(k)) for k in ks}
+    proofs: dict[tuple[float, float], tuple[float, float]] = {}  # a segment's result, once computed
     while True:
-        loops = [cache[k][0] for k in ks]
-        margins = interval_margin(ks, loops, rates, [cache[k][1] for k in ks], g)
+        for a, b in zip(ks[:-1], ks[1:]):
+            if (a, b) not in proofs:
+                proofs[a, b] = interval_margin([a, b], [cache[a][0], cache[b][0]], rates, [cache[a][1], cache[b][1]],
+                                               g)[0]
+        margins = [proofs[a, b] for a, b in zip(ks[:-1], ks[1:])]
         bad = [s for s, (mg, _) in enumerate(margins) if not mg > 0]
         if not bad or len(ks) + len(bad) > max_knots:
             return ks, margins

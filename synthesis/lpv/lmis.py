@@ -713,15 +713,24 @@ def analysis_lmi(loops: Sequence[Sequence[tuple]], bP: Basis, rates: Sequence[fl
     if status not in _ACCEPTED or P_k[0].value is None or not np.isfinite(g_val):
         return AnalysisSolution(status, float("nan"), None, dt, float("nan"), build)
     Pv = tuple(_sym_np(P.value) for P in P_k)
-    res = analysis_residual(use_loops, bP, use_rates, Pv, g_val, positivity_points=positivity_points)
-    if res < 0:
-        return AnalysisSolution(status, g_val, Pv, dt, res, build)
-    # an optimum on the boundary (the solver's accuracy): accept the smallest level slightly above it that checks
-    for factor in ((1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2) if gamma is None else ()):
-        res_f = analysis_residual(use_loops, bP, use_rates, Pv, g_val * factor, positivity_points=positivity_points)
+    return _checked(use_loops, bP, use_rates, Pv, g_val, gamma is None, positivity_points, status, dt, build)
+
+
+#: levels (x the solver's) at which a minimiser on the LMIs' boundary is accepted, the first that checks
+_BOUNDARY_FACTORS = (1.0, 1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2)
+
+
+def _checked(loops, bP: Basis, rates, Pv, g_val: float, minimised: bool, positivity_points, status: str,
+             seconds: float, build: float) -> AnalysisSolution:
+    """The solution at the smallest level that the eigenvalue check certifies: ``g_val`` itself, or, when the
+    level was minimised (an optimum on the boundary, the solver's accuracy), slightly above it; else rejected."""
+    res = None
+    for factor in (_BOUNDARY_FACTORS if minimised else (1.0,)):
+        res_f = analysis_residual(loops, bP, rates, Pv, g_val * factor, positivity_points=positivity_points)
+        res = res_f if res is None else res
         if res_f < 0:
-            return AnalysisSolution(status, g_val * factor, Pv, dt, res_f, build)
-    return AnalysisSolution(f"{status}_rejected", float("nan"), None, dt, res, build)
+            return AnalysisSolution(status, g_val * factor, Pv, seconds, res_f, build)
+    return AnalysisSolution(f"{status}_rejected", float("nan"), None, seconds, res, build)
 
 
 def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: SolverChoice,
@@ -761,13 +770,4 @@ def _analysis_lmi_dense(loops, bP: Basis, rates, gamma, x_min, x_max, solver: So
                                 out.certificate_radius)
     P_k, g_val = unpack(out.h)
     Pv = tuple(P_k)
-    res = analysis_residual(loops, bP, rates, Pv, g_val, positivity_points=positivity_points)
-    if res < 0:
-        return AnalysisSolution(out.status, g_val, Pv, out.seconds, res, build)
-    # an optimum on the boundary (the solver's accuracy): as the cvxpy branch, the smallest level slightly above
-    # it that checks (on the Wu example this saves lpvnorm its 7-solve bisection, measured)
-    for factor in ((1 + 1e-6, 1 + 1e-4, 1 + 1e-3, 1 + 1e-2) if gamma is None else ()):
-        res_f = analysis_residual(loops, bP, rates, Pv, g_val * factor, positivity_points=positivity_points)
-        if res_f < 0:
-            return AnalysisSolution(out.status, g_val * factor, Pv, out.seconds, res_f, build)
-    return AnalysisSolution(f"{out.status}_rejected", float("nan"), None, out.seconds, res, build)
+    return _checked(loops, bP, rates, Pv, g_val, gamma is None, positivity_points, out.status, out.seconds, build)

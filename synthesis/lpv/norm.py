@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from synthesis.lpv.bisection import NoFeasibleLevel, smallest_level
-from synthesis.lpv.core import SolverChoice, Vertex, closed_loop
+from synthesis.lpv.core import SolverChoice, closed_loop
 from synthesis.lpv.lmis import Basis, analysis_lmi
 from synthesis.lpv.syn import LPVController
 from synthesis.lpv.system import GriddedLPV, LPVError, diagonal_scaling
@@ -176,13 +176,8 @@ def _interval_proof(plant: GriddedLPV, K: LPVController, bP: Basis, sol, d: NDAr
     say("proof for every rho between the grid points", 0.97)
     rho = np.asarray(plant.rho, dtype=float)
 
-    nw, nz = plant.n_w, plant.n_z
-
-    def loop_at(r: float):
-        A, B, C, D = plant.at(float(r))  # the plant between grid points, affinely (the runtime's rule)
-        v = Vertex(A=A, B1=B[:, :nw], B2=B[:, nw:], C1=C[:nz], C2=C[nz:], D11=D[:nz, :nw], D12=D[:nz, nw:],
-                   D21=D[nz:, :nw])
-        A, B, C, D = closed_loop(v, *K.at(float(r), 0.0))
+    def loop_at(r: float):  # the plant between grid points, affinely (the runtime's rule)
+        A, B, C, D = closed_loop(plant.partition_at(float(r)), *K.at(float(r), 0.0))
         return A * d[None, :] / d[:, None], B / d[:, None], C * d[None, :], D
 
     affine = affinity_error(loop_at, rho)

@@ -432,14 +432,20 @@ class GriddedLPV:
 
     def partition(self, i: int) -> Vertex:
         """The generalised plant at grid point i split into (w, u; z, y); D22 must be 0 (raises otherwise)."""
+        return self._split(self.A[i], self.B[i], self.C[i], self.D[i], self.point_text(i))
+
+    def partition_at(self, rho) -> Vertex:
+        """:meth:`partition` between grid points: the plant of :meth:`at` (the between-point rule) split."""
+        return self._split(*self.at(rho), f"{self.names[0] if self.n_params == 1 else 'rho'} = {rho}")
+
+    def _split(self, A, B, C, D, where: str) -> Vertex:
         nw, nz = self.n_w, self.n_z
-        B, C, D = self.B[i], self.C[i], self.D[i]
         D22 = D[nz:, nw:]
         if np.any(D22):
             raise LPVError(f"D22 (measurements from controls) must be 0 for lpvsyn, got max |D22| = "
-                           f"{np.abs(D22).max():.3g} at {self.point_text(i)}; absorb it into the "
+                           f"{np.abs(D22).max():.3g} at {where}; absorb it into the "
                            f"controller (u -> y feedthrough loop transformation) first")
-        return Vertex(A=np.array(self.A[i]), B1=np.array(B[:, :nw]), B2=np.array(B[:, nw:]),
+        return Vertex(A=np.array(A), B1=np.array(B[:, :nw]), B2=np.array(B[:, nw:]),
                       C1=np.array(C[:nz]), C2=np.array(C[nz:]), D11=np.array(D[:nz, :nw]),
                       D12=np.array(D[:nz, nw:]), D21=np.array(D[nz:, :nw]))
 
